@@ -1,0 +1,1 @@
+"""Ground truth, metrics, comparison and figure scripts."""
