@@ -1,0 +1,587 @@
+"""Monte Carlo ground truth: progressive, resumable ``volpath`` single-scattering references on disk.
+
+A reference is the average of independent batch renders ``mi.render(scene, integrator=volpath(max_depth=2),
+spp=spp_per_batch, seed=seed_base + i)`` for ``i = 0, 1, 2, ...``. Batch ``i`` is fully determined by
+the key (below) and ``i``, so a reference of ``n`` batches is the same image whether it was rendered in
+one go or over several interrupted sessions. Mitsuba 3.9's ``independent`` sampler gives bitwise
+identical images for equal seeds and uncorrelated ones for distinct seeds (checked in the tests).
+
+Per-pixel statistics, from running float64 sums ``S = sum_i X_i`` and ``Q = sum_i X_i^2`` of the
+``n`` batch images ``X_i``::
+
+    mean   = S / n
+    var    = (Q - S^2 / n) / (n - 1)        (sample variance of one batch image, n >= 2)
+    stderr = sqrt(var / n)                  (standard error of ``mean``, same units: radiance)
+    rel_noise = sqrt(mean(stderr^2)) / mean(mean)    (over all pixels and channels; a scalar)
+
+Cache layout, ``<cache_root>/<key>/``:
+
+===================  =====================================================================================
+``state.npz``        sums ``S``, ``Q`` (float64, (h, w, 3)), finished batch indices, spp, render seconds;
+                     rewritten atomically after every batch, so a killed run resumes from the last batch.
+``mean.exr``         ``mean`` (float32 RGB), written when a session stops.
+``stderr.exr``       ``stderr`` (float32 RGB; NaN while fewer than 2 batches exist).
+``meta.json``        spp, n_batches, spp_per_batch, time_s (render seconds summed over sessions),
+                     rel_noise, complete, stop_reason, key payload, versions, created/updated (UTC).
+                     Written last: it marks the EXR files as finished.
+===================  =====================================================================================
+
+The key (:func:`reference_key`) hashes the caller's payload (scene config, resolution, ...) together
+with the integrator definition, ``spp_per_batch``, ``seed_base``, the Mitsuba / Dr.Jit / volcone versions
+and the variant: anything that changes the batch images. Changing ``spp_per_batch`` therefore starts a new
+reference instead of mixing batches of different sizes.
+
+Damaged cache policy: a ``state.npz`` that cannot be read, is internally inconsistent, belongs to another
+key or does not match the scene's film size is *discarded with a* :class:`CacheWarning` (renamed to
+``state.npz.bad``, together with a ``meta.json`` that described it) and the reference restarts from
+batch 0. Images of different keys are never mixed: the key stored inside ``state.npz`` must match the
+folder's. :func:`load_reference` does not repair anything; it raises :class:`CacheError` naming the file.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+import re
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import numpy as np
+
+__all__ = ["Reference", "CacheError", "CacheWarning", "reference_key", "render_reference", "load_reference",
+           "integrator_dict", "default_cache_root", "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
+
+STATE_FILE = "state.npz"
+MEAN_FILE = "mean.exr"
+STDERR_FILE = "stderr.exr"
+META_FILE = "meta.json"
+LOCK_FILE = ".lock"
+#: Bump when the meaning of the stored files changes (part of the key).
+FORMAT_VERSION = 1
+#: ``mi.render`` seeds are 32-bit unsigned integers.
+MAX_SEED = 2**32 - 1
+_KEY_RE = re.compile(r"^[0-9a-f]{16}$")
+
+
+class CacheError(ValueError):
+    """A reference folder is missing, unreadable or inconsistent (the message names the file)."""
+
+
+class CacheWarning(UserWarning):
+    """A damaged or mismatched cache entry was discarded and the reference restarted."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A ground-truth image: ``mean`` and per-pixel standard error ``stderr`` ((h, w, 3) float32 linear RGB),
+    ``meta`` (the contents of ``meta.json``) and ``path`` (the cache folder)."""
+
+    mean: np.ndarray
+    stderr: np.ndarray
+    meta: dict
+    path: Path
+
+    @property
+    def key(self) -> str:
+        return self.meta["key"]
+
+    @property
+    def spp(self) -> int:
+        return int(self.meta["spp"])
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.meta["complete"])
+
+    @property
+    def rel_noise(self) -> float | None:
+        return self.meta["rel_noise"]
+
+
+# ---------------------------------------------------------------------------------------------- keys
+
+def integrator_dict(hide_emitters: bool = True) -> dict:
+    """The ``mi.load_dict`` description of the reference integrator (single scattering volpath)."""
+    return {"type": "volpath", "max_depth": 2, "hide_emitters": bool(hide_emitters)}
+
+
+def _versions() -> dict:
+    import drjit as dr
+    import mitsuba as mi
+
+    import volcone
+
+    variant = mi.variant()
+    if variant is None:
+        raise RuntimeError("groundtruth: no Mitsuba variant is set; call volcone.set_variant() first")
+    return {"mitsuba": mi.__version__, "drjit": dr.__version__, "volcone": volcone.__version__,
+            "variant": variant}
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"type {type(obj).__name__} is not JSON serializable")
+
+
+def _normalize(obj: Any) -> Any:
+    """Numbers by value (``2.0`` -> ``2``, so a config's ``2`` and ``2.0`` give one key), tuples as lists."""
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    elif isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, float) and obj.is_integer() and abs(obj) < 2.0**53:
+        return int(obj)
+    if isinstance(obj, Mapping):
+        return {k: _normalize(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_normalize(v) for v in obj]
+    return obj
+
+
+def _canonical_json(obj: Any, what: str) -> str:
+    """Sorted-key, whitespace-free JSON of :func:`_normalize`'d ``obj``; ValueError if not JSON-like."""
+    try:
+        return json.dumps(_normalize(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False,
+                          default=_json_default)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what} must be JSON-like (dicts with str keys, lists, str, int, finite float, "
+                         f"bool, None, numpy scalars/arrays, paths): {e}") from e
+
+
+def _key_document(payload: Mapping, hide_emitters: bool, spp_per_batch: int, seed_base: int) -> dict:
+    if not isinstance(payload, Mapping):
+        raise ValueError(f"reference_key(payload): payload must be a dict, got {type(payload).__name__}")
+    return {"format": FORMAT_VERSION, "payload": dict(payload), "integrator": integrator_dict(hide_emitters),
+            "spp_per_batch": int(spp_per_batch), "seed_base": int(seed_base), "versions": _versions()}
+
+
+def reference_key(payload: Mapping, *, hide_emitters: bool = True, spp_per_batch: int = 64,
+                  seed_base: int = 0) -> str:
+    """Stable 16-hex-digit key (sha256 of canonical JSON) of everything that changes the reference images.
+
+    ``payload`` is the caller's description of the scene (config, resolution, camera, ...); added to it
+    are the integrator definition, ``spp_per_batch``, ``seed_base``, the Mitsuba, Dr.Jit and volcone
+    versions and the current variant. The keyword defaults equal :func:`render_reference`'s, so
+    ``reference_key(p)`` is the folder name of ``render_reference(scene_fn, p)``.
+    """
+    doc = _key_document(payload, hide_emitters, spp_per_batch, seed_base)
+    return hashlib.sha256(_canonical_json(doc, "reference_key(payload)").encode("ascii")).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------------- state
+
+@dataclass(frozen=True)
+class _State:
+    """Running sums of ``n`` batch images; batch ``i`` was rendered with seed ``seed_base + i``."""
+
+    key: str
+    total: np.ndarray      # (h, w, 3) float64, sum of batch images
+    total_sq: np.ndarray   # (h, w, 3) float64, sum of squared batch images
+    n: int
+    spp_per_batch: int
+    seed_base: int
+    time_s: float          # render seconds, all sessions
+    created: str
+
+    @property
+    def spp(self) -> int:
+        return self.n * self.spp_per_batch
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(self.total.shape)
+
+    def add(self, image: np.ndarray, seconds: float) -> "_State":
+        x = image.astype(np.float64)
+        return _State(self.key, self.total + x, self.total_sq + x * x, self.n + 1, self.spp_per_batch,
+                      self.seed_base, self.time_s + seconds, self.created)
+
+
+def _empty_state(key: str, shape: tuple, spp_per_batch: int, seed_base: int) -> _State:
+    z = np.zeros(shape, np.float64)
+    return _State(key, z, z.copy(), 0, spp_per_batch, seed_base, 0.0, _utc_now())
+
+
+def _mean_stderr(total: np.ndarray, total_sq: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of ``n`` batch images and the standard error of that mean (NaN for n < 2), float64."""
+    mean = total / n
+    if n < 2:
+        return mean, np.full_like(mean, np.nan)
+    var = np.maximum(total_sq - total * mean, 0.0) / (n - 1)  # clamp float cancellation
+    return mean, np.sqrt(var / n)
+
+
+def _rel_noise(mean: np.ndarray, stderr: np.ndarray) -> float | None:
+    """sqrt(mean(stderr^2)) / mean(mean); None while undefined (n < 2 or a black image)."""
+    m = float(np.mean(mean))
+    if not np.all(np.isfinite(stderr)) or not m > 0.0:
+        return None
+    return float(np.sqrt(np.mean(stderr * stderr)) / m)
+
+
+def _state_rel_noise(state: _State) -> float | None:
+    if state.n < 2:
+        return None
+    return _rel_noise(*_mean_stderr(state.total, state.total_sq, state.n))
+
+
+def _write_state(path: Path, state: _State) -> None:
+    from volcone.images import atomic_write
+
+    with atomic_write(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would append ".npz"
+        np.savez(f, format_version=np.int64(FORMAT_VERSION), key=np.str_(state.key), total=state.total,
+                 total_sq=state.total_sq, batches=np.arange(state.n, dtype=np.int64),
+                 spp=np.int64(state.spp), spp_per_batch=np.int64(state.spp_per_batch),
+                 seed_base=np.int64(state.seed_base), time_s=np.float64(state.time_s),
+                 created=np.str_(state.created))
+
+
+def _read_state(path: Path, key: str, spp_per_batch: int, seed_base: int) -> _State:
+    """Load and validate ``state.npz``; raise CacheError (naming the file and the problem) if unusable."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except Exception as e:  # zip, pickle and format errors all mean "damaged"
+        raise CacheError(f"{path}: cannot read reference state ({type(e).__name__}: {e})") from e
+    need = ("format_version", "key", "total", "total_sq", "batches", "spp", "spp_per_batch", "seed_base",
+            "time_s", "created")
+    missing = [k for k in need if k not in d]
+    if missing:
+        raise CacheError(f"{path}: reference state lacks {missing}")
+    if int(d["format_version"]) != FORMAT_VERSION:
+        raise CacheError(f"{path}: state format {int(d['format_version'])}, expected {FORMAT_VERSION}")
+    if str(d["key"]) != key:
+        raise CacheError(f"{path}: state belongs to key {str(d['key'])!r}, not {key!r}")
+    total, total_sq, batches = d["total"], d["total_sq"], d["batches"]
+    if (total.dtype != np.float64 or total_sq.dtype != np.float64 or total.ndim != 3 or total.shape[2] != 3
+            or total.shape != total_sq.shape or 0 in total.shape):
+        raise CacheError(f"{path}: sums must be float64 arrays of one shape (h, w, 3), got total "
+                         f"{total.dtype}{total.shape}, total_sq {total_sq.dtype}{total_sq.shape}")
+    n = int(batches.size)
+    if batches.ndim != 1 or not np.array_equal(batches, np.arange(n)):
+        raise CacheError(f"{path}: finished batch indices must be 0..n-1, got {batches[:10].tolist()}...")
+    if int(d["spp_per_batch"]) != spp_per_batch or int(d["seed_base"]) != seed_base:
+        raise CacheError(f"{path}: spp_per_batch/seed_base {int(d['spp_per_batch'])}/{int(d['seed_base'])} "
+                         f"do not match the key's {spp_per_batch}/{seed_base}")
+    if n < 1 or int(d["spp"]) != n * spp_per_batch:
+        raise CacheError(f"{path}: spp {int(d['spp'])} is not {n} batches x {spp_per_batch} spp")
+    if not (np.all(np.isfinite(total)) and np.all(np.isfinite(total_sq)) and np.all(total_sq >= 0)):
+        raise CacheError(f"{path}: sums contain non-finite or negative values")
+    return _State(key, total, total_sq, n, spp_per_batch, seed_base, float(d["time_s"]), str(d["created"]))
+
+
+def _discard(folder: Path, reason: str) -> None:
+    """Set a damaged state (and the meta.json describing it) aside as ``*.bad`` and warn."""
+    for name in (STATE_FILE, META_FILE):
+        p = folder / name
+        if p.exists():
+            os.replace(p, p.with_name(p.name + ".bad"))
+    warnings.warn(CacheWarning(f"{reason}; discarded it (kept as {STATE_FILE}.bad) and restarting the "
+                               "reference from batch 0"), stacklevel=3)
+
+
+def _load_or_discard(folder: Path, key: str, spp_per_batch: int, seed_base: int) -> _State | None:
+    path = folder / STATE_FILE
+    if not path.exists():
+        return None
+    try:
+        return _read_state(path, key, spp_per_batch, seed_base)
+    except CacheError as e:
+        _discard(folder, str(e))
+        return None
+
+
+@contextlib.contextmanager
+def _locked(folder: Path) -> Iterator[None]:
+    """Exclusive advisory lock on the folder, so two processes never extend one reference at once.
+
+    ``flock`` is released by the kernel if the process dies, so a killed run leaves no stale lock.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no locking
+        yield
+        return
+    with open(folder / LOCK_FILE, "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+# -------------------------------------------------------------------------------------------- output
+
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _make_meta(state: _State, doc: dict, rel_noise: float | None, mean_value: float, complete: bool,
+               stop_reason: str) -> dict:
+    return {
+        "key": state.key, "complete": complete, "stop_reason": stop_reason,
+        "spp": state.spp, "n_batches": state.n, "spp_per_batch": state.spp_per_batch,
+        "seed_base": state.seed_base, "seeds": [state.seed_base, state.seed_base + state.n - 1],
+        "time_s": state.time_s, "rel_noise": rel_noise, "mean_value": mean_value,
+        "shape": list(state.shape), "integrator": doc["integrator"],
+        "payload": json.loads(_canonical_json(doc["payload"], "key payload")),
+        "versions": doc["versions"], "format_version": FORMAT_VERSION,
+        "created": state.created, "updated": _utc_now(),
+    }
+
+
+def _write_outputs(folder: Path, state: _State, doc: dict, complete: bool, stop_reason: str) -> Reference:
+    from volcone.images import atomic_write, write_exr
+
+    mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
+    meta = _make_meta(state, doc, _rel_noise(mean, stderr), float(np.mean(mean)), complete, stop_reason)
+    mean32, stderr32 = mean.astype(np.float32), stderr.astype(np.float32)
+    tag = {"key": state.key, "n_batches": state.n, "spp": state.spp}
+    write_exr(folder / MEAN_FILE, mean32, {**tag, "image": "mean"})
+    write_exr(folder / STDERR_FILE, stderr32, {**tag, "image": "stderr"})
+    with atomic_write(folder / META_FILE) as tmp:  # last: marks the EXR files as finished
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    return Reference(mean32, stderr32, meta, folder)
+
+
+def _read_meta(path: Path) -> dict:
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CacheError(f"{path}: cannot read reference metadata ({type(e).__name__}: {e})") from e
+    if not isinstance(meta, dict) or not {"key", "n_batches", "spp", "complete", "shape"} <= meta.keys():
+        raise CacheError(f"{path}: not a reference meta.json (needs key, n_batches, spp, complete, shape)")
+    return meta
+
+
+def _outputs_current(folder: Path, state: _State, complete: bool) -> dict | None:
+    """The stored meta if meta.json and the EXR files describe exactly ``state`` (and ``complete``)."""
+    p = folder / META_FILE
+    if not (p.is_file() and (folder / MEAN_FILE).is_file() and (folder / STDERR_FILE).is_file()):
+        return None
+    try:
+        meta = _read_meta(p)
+    except CacheError:
+        return None
+    ok = meta["key"] == state.key and meta["n_batches"] == state.n and bool(meta["complete"]) == complete
+    return meta if ok else None
+
+
+# -------------------------------------------------------------------------------------------- render
+
+def default_cache_root() -> Path:
+    """``<volcone cache>/groundtruth`` (see :func:`volcone.paths.cache_dir`)."""
+    from volcone.paths import cache_dir
+
+    return cache_dir() / "groundtruth"
+
+
+def _render_batch(scene, integrator, spp: int, seed: int) -> np.ndarray:
+    """One independent estimate: ``mi.render`` with ``seed``, as a float32 (h, w, 3) numpy array."""
+    import mitsuba as mi
+
+    from volcone.images import as_rgb
+
+    image = mi.render(scene, integrator=integrator, spp=spp, seed=seed)
+    return np.ascontiguousarray(as_rgb(np.array(image), "mi.render() output"), dtype=np.float32)
+
+
+def _film_shape(scene) -> tuple:
+    w, h = (int(v) for v in scene.sensors()[0].film().crop_size())
+    return (h, w, 3)
+
+
+def _stop_reason(state: _State | None, max_spp: int, target_rel_noise: float | None,
+                 min_batches: int) -> str | None:
+    """Which stopping rule ``state`` satisfies ("max_spp", "target_rel_noise") or None."""
+    if state is None:
+        return None
+    if state.spp >= max_spp:
+        return "max_spp"
+    if target_rel_noise is not None and state.n > min_batches:
+        rn = _state_rel_noise(state)
+        if rn is not None and rn <= target_rel_noise:
+            return "target_rel_noise"
+    return None
+
+
+def _check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_s, seed_base) -> None:
+    def is_int(v):
+        return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+    if not is_int(spp_per_batch) or spp_per_batch < 1:
+        raise ValueError(f"render_reference: spp_per_batch must be an int >= 1, got {spp_per_batch!r}")
+    if not is_int(max_spp) or max_spp < 1:
+        raise ValueError(f"render_reference: max_spp must be an int >= 1, got {max_spp!r}")
+    if not is_int(min_batches) or min_batches < 2:
+        raise ValueError(f"render_reference: min_batches must be an int >= 2 (the standard error needs two "
+                         f"batches), got {min_batches!r}")
+    if target_rel_noise is not None and not (isinstance(target_rel_noise, (int, float))
+                                             and math.isfinite(target_rel_noise) and target_rel_noise > 0):
+        raise ValueError(f"render_reference: target_rel_noise must be None or a float > 0, got {target_rel_noise!r}")
+    if max_time_s is not None and not (isinstance(max_time_s, (int, float)) and max_time_s >= 0):
+        raise ValueError(f"render_reference: max_time_s must be None or a number >= 0 (seconds), got {max_time_s!r}")
+    last_seed = seed_base + -(-max_spp // spp_per_batch) - 1 if is_int(seed_base) else None
+    if last_seed is None or seed_base < 0 or last_seed > MAX_SEED:
+        raise ValueError(f"render_reference: seed_base must be an int >= 0 with seed_base + batches - 1 <= "
+                         f"{MAX_SEED} (mi.render seeds are uint32), got {seed_base!r}")
+
+
+def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_root: str | os.PathLike | None = None,
+                     spp_per_batch: int = 64, max_spp: int = 4096, target_rel_noise: float | None = None,
+                     min_batches: int = 8, max_time_s: float | None = None, hide_emitters: bool = True,
+                     progress: bool = True, seed_base: int = 0) -> Reference:
+    """Render (or load, or continue) the single-scattering ``volpath`` reference of a scene.
+
+    ==================  ====================================================================================
+    Parameter           Meaning
+    ==================  ====================================================================================
+    scene_fn            Zero-argument callable returning the ``mi.Scene``; called at most once, and only when
+                        a batch must be rendered (a satisfied cache entry never loads the scene).
+    key_payload         JSON-like dict describing the scene (config, resolution, ...); see :func:`reference_key`.
+    cache_root          Folder holding one sub-folder per key (default :func:`default_cache_root`).
+    spp_per_batch       Samples per pixel of one batch (one independent estimate). Part of the key.
+    max_spp             Stop once ``spp >= max_spp`` (rounded up to whole batches).
+    target_rel_noise    Also stop once ``n >= min_batches`` and ``rel_noise <= target_rel_noise``.
+    min_batches         Batches needed before the noise rule applies (>= 2).
+    max_time_s          Stop this session after the batch that exceeds this many wall-clock seconds (state
+                        saved, ``meta['complete'] = False``); at least one batch is rendered per session.
+    hide_emitters       ``volpath``'s ``hide_emitters``. Part of the key.
+    progress            Show a tqdm bar (batches, spp, rel noise).
+    seed_base           Batch ``i`` uses seed ``seed_base + i``; disjoint ranges give independent references.
+                        Part of the key.
+    ==================  ====================================================================================
+
+    A stored reference that already satisfies the stopping rule (possibly with more spp than asked) is
+    returned without rendering; otherwise rendering continues from the stored batches. Each finished batch
+    is saved at once; an exception in a batch propagates and leaves the last saved state intact.
+    """
+    _check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_s, seed_base)
+    spp_per_batch, max_spp, seed_base = int(spp_per_batch), int(max_spp), int(seed_base)
+    doc = _key_document(key_payload, hide_emitters, spp_per_batch, seed_base)
+    key = reference_key(key_payload, hide_emitters=hide_emitters, spp_per_batch=spp_per_batch,
+                        seed_base=seed_base)
+    folder = Path(cache_root) / key if cache_root is not None else default_cache_root() / key
+
+    # Fast path, no lock and no writes: a finished entry that satisfies this request.
+    if (folder / STATE_FILE).is_file():
+        state = _load_or_discard(folder, key, spp_per_batch, seed_base)
+        if _stop_reason(state, max_spp, target_rel_noise, min_batches) is not None:
+            meta = _outputs_current(folder, state, complete=True)
+            if meta is not None:
+                mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
+                return Reference(mean.astype(np.float32), stderr.astype(np.float32), meta, folder)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with _locked(folder):
+        state = _load_or_discard(folder, key, spp_per_batch, seed_base)  # again: another process may have added
+        return _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise,
+                       min_batches, max_time_s, hide_emitters, progress, seed_base)
+
+
+def _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise, min_batches,
+            max_time_s, hide_emitters, progress, seed_base) -> Reference:
+    """Render batches onto ``state`` until a stopping rule holds; save after each; write the outputs."""
+    from tqdm.auto import tqdm
+
+    t_start = time.perf_counter()
+    reason = _stop_reason(state, max_spp, target_rel_noise, min_batches)
+    scene = integrator = None
+    bar = None
+    try:
+        while reason is None:
+            if scene is None:
+                scene, integrator = _load_scene(scene_fn, hide_emitters)
+                shape = _film_shape(scene)
+                if state is not None and state.shape != shape:
+                    _discard(folder, f"{folder / STATE_FILE}: sums have shape {state.shape} but the scene's "
+                                     f"film renders {shape}; the key payload should describe the resolution")
+                    state = None
+                if state is None:
+                    state = _empty_state(key, shape, spp_per_batch, seed_base)
+                bar = tqdm(total=-(-max_spp // spp_per_batch), initial=state.n, unit="batch",
+                           desc=f"reference {key}", disable=not progress, leave=False)
+            seed = seed_base + state.n
+            t0 = time.perf_counter()
+            image = _render_batch(scene, integrator, spp_per_batch, seed)
+            seconds = time.perf_counter() - t0
+            if image.shape != state.shape:
+                raise RuntimeError(f"batch {state.n} (seed {seed}) rendered shape {image.shape}, expected "
+                                   f"{state.shape}; {folder / STATE_FILE} left at {state.n} batches")
+            if not np.all(np.isfinite(image)):
+                raise RuntimeError(f"batch {state.n} (seed {seed}) has {int(np.sum(~np.isfinite(image)))} "
+                                   f"non-finite pixel values; {folder / STATE_FILE} left at {state.n} batches")
+            state = state.add(image, seconds)
+            _write_state(folder / STATE_FILE, state)
+            rn = _state_rel_noise(state)
+            bar.update(1)
+            bar.set_postfix(spp=state.spp, rel_noise="n/a" if rn is None else f"{rn:.3g}", refresh=False)
+            reason = _stop_reason(state, max_spp, target_rel_noise, min_batches)
+            if reason is None and max_time_s is not None and time.perf_counter() - t_start >= max_time_s:
+                reason = "max_time_s"
+    finally:
+        if bar is not None:
+            bar.close()
+    complete = reason != "max_time_s"
+    meta = _outputs_current(folder, state, complete)
+    if meta is not None:  # killed after the outputs were written, or a lock-waiting duplicate call
+        mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
+        return Reference(mean.astype(np.float32), stderr.astype(np.float32), meta, folder)
+    return _write_outputs(folder, state, doc, complete, reason)
+
+
+def _load_scene(scene_fn, hide_emitters):
+    import mitsuba as mi
+
+    scene = scene_fn()
+    if not isinstance(scene, mi.Scene):
+        raise ValueError(f"render_reference: scene_fn() must return a mitsuba.Scene, got {type(scene).__name__}")
+    return scene, mi.load_dict(integrator_dict(hide_emitters))
+
+
+# ---------------------------------------------------------------------------------------------- load
+
+def load_reference(path_or_key: str | os.PathLike, cache_root: str | os.PathLike | None = None) -> Reference:
+    """Read a finished reference: a cache folder path, or a 16-hex key under ``cache_root``.
+
+    Reads ``meta.json``, ``mean.exr`` and ``stderr.exr``; raises :class:`CacheError` naming the file if one
+    is missing, unreadable, or written for a different batch count than ``meta.json`` says.
+    """
+    from volcone.images import read_exr, read_exr_metadata
+
+    p = Path(path_or_key)
+    if not p.is_dir() and isinstance(path_or_key, str) and _KEY_RE.match(path_or_key):
+        p = (Path(cache_root) if cache_root is not None else default_cache_root()) / path_or_key
+    if not p.is_dir():
+        raise CacheError(f"load_reference: {os.fspath(p)!r} is not a reference folder (pass a folder or a "
+                         "16-hex key with its cache_root)")
+    meta_path = p / META_FILE
+    if not meta_path.is_file():
+        hint = " (a render was started: call render_reference to finish it)" if (p / STATE_FILE).exists() else ""
+        raise CacheError(f"{meta_path}: missing{hint}")
+    meta = _read_meta(meta_path)
+    images = []
+    for name in (MEAN_FILE, STDERR_FILE):
+        f = p / name
+        try:
+            img, tag = read_exr(f), read_exr_metadata(f)
+        except (OSError, ValueError) as e:
+            raise CacheError(f"{f}: cannot read ({e})") from e
+        if tag.get("key") != meta["key"] or tag.get("n_batches") != meta["n_batches"]:
+            raise CacheError(f"{f}: written for key {tag.get('key')!r} with {tag.get('n_batches')} batches, but "
+                             f"{meta_path} says {meta['key']!r} with {meta['n_batches']}")
+        if list(img.shape) != list(meta["shape"]):
+            raise CacheError(f"{f}: shape {img.shape}, {meta_path} says {meta['shape']}")
+        images.append(img)
+    return Reference(images[0], images[1], meta, p)

@@ -1,0 +1,315 @@
+"""Tests of the Monte Carlo ground-truth store (volcone.reference.groundtruth).
+
+Scene: a cube with a null BSDF around a grey homogeneous medium under a constant emitter, seen by a
+small perspective camera with a box filter, so batches are a few milliseconds each.
+"""
+import hashlib
+import json
+import os
+
+import numpy as np
+import pytest
+
+import mitsuba as mi
+
+from volcone.reference import groundtruth as gt
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _variant_set():
+    # conftest normally sets the variant; this keeps the file runnable on its own (pytest --noconftest).
+    if mi.variant() is None:
+        from volcone.backend import ensure_llvm
+
+        ensure_llvm()
+        mi.set_variant(os.environ.get("VOLCONE_VARIANT", "llvm_ad_rgb"))
+
+
+def cube_scene(res=16, sigma_t=2.0, albedo=0.8):
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent"}},
+        "emitter": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "homogeneous", "sigma_t": sigma_t, "albedo": albedo}},
+    })
+
+
+class SceneFn:
+    """scene_fn that counts its calls (or fails, to prove it is never called)."""
+
+    def __init__(self, res=16, fail=False):
+        self.res, self.fail, self.calls = res, fail, 0
+
+    def __call__(self):
+        self.calls += 1
+        if self.fail:
+            raise AssertionError("scene_fn must not be called on a cache hit")
+        return cube_scene(self.res)
+
+
+def payload(res=16, **extra):
+    return {"scene": "test_cube", "sigma_t": 2.0, "albedo": 0.8, "res": res, **extra}
+
+
+class Recorder:
+    """Wraps gt._render_batch: records every batch image (and seed); optionally fails at call `fail_at`."""
+
+    def __init__(self, monkeypatch, fail_at=None, nan_at=None):
+        self.inner, self.images, self.seeds = gt._render_batch, [], []
+        self.fail_at, self.nan_at = fail_at, nan_at
+        monkeypatch.setattr(gt, "_render_batch", self)
+
+    def __call__(self, scene, integrator, spp, seed):
+        if self.fail_at is not None and len(self.images) == self.fail_at:
+            raise KeyboardInterrupt("simulated kill")
+        img = self.inner(scene, integrator, spp, seed)
+        if self.nan_at is not None and len(self.images) == self.nan_at:
+            img = img.copy()
+            img[0, 0, 0] = np.nan
+        self.images.append(img)
+        self.seeds.append(seed)
+        return img
+
+
+def run(root, res=16, **kw):
+    kw.setdefault("spp_per_batch", 4)
+    kw.setdefault("progress", False)
+    scene_fn = kw.pop("scene_fn", None) or SceneFn(res)
+    return gt.render_reference(scene_fn, payload(res), root, **kw), scene_fn
+
+
+def prefix_stats(images, n):
+    """Independent mean / standard error / rel noise of the first n batch images."""
+    x = np.stack(images[:n]).astype(np.float64)
+    mean, se = x.mean(0), x.std(0, ddof=1) / np.sqrt(n)
+    return mean, se, np.sqrt(np.mean(se**2)) / np.mean(mean)
+
+
+# ------------------------------------------------------------------------------------------------ seeds
+
+def test_seeds_repeat_and_are_independent():
+    scene = cube_scene(16)
+    integ = mi.load_dict(gt.integrator_dict(True))
+    a = gt._render_batch(scene, integ, 4, 0)
+    assert a.shape == (16, 16, 3) and a.dtype == np.float32
+    assert np.array_equal(a, gt._render_batch(scene, integ, 4, 0)), "same seed must give the same image"
+    b = gt._render_batch(scene, integ, 4, 1)
+    assert not np.array_equal(a, b), "distinct seeds must give different images"
+    # Noise of seeds 0 and 1 about a mean of other seeds is uncorrelated (|rho| ~ 1/sqrt(#pixels)).
+    m = np.mean([gt._render_batch(scene, integ, 4, s) for s in range(2, 18)], axis=0)
+    ra, rb = (a - m)[..., 0].ravel(), (b - m)[..., 0].ravel()
+    inside = m[..., 0].ravel() > 0
+    rho = np.corrcoef(ra[inside], rb[inside])[0, 1]
+    assert abs(rho) < 0.25, rho
+
+
+# ------------------------------------------------------------------------------------------------- keys
+
+def test_key_stable_and_sensitive(monkeypatch):
+    p = {"a": 1, "b": [1.5, 2], "c": {"x": "y"}}
+    k = gt.reference_key(p)
+    assert len(k) == 16 and all(c in "0123456789abcdef" for c in k)
+    assert gt.reference_key({"c": {"x": "y"}, "b": (1.5, 2), "a": 1}) == k  # order, tuple vs list
+    assert gt.reference_key({"a": np.float64(1.0), "b": np.array([1.5, 2.0]), "c": {"x": "y"}}) == k
+    others = {gt.reference_key({**p, "a": 2}), gt.reference_key({**p, "d": None}),
+              gt.reference_key(p, hide_emitters=False), gt.reference_key(p, seed_base=1),
+              gt.reference_key(p, spp_per_batch=32)}
+    assert k not in others and len(others) == 5
+    import volcone
+
+    monkeypatch.setattr(mi, "__version__", "0.0.0")
+    k_mi = gt.reference_key(p)
+    monkeypatch.setattr(volcone, "__version__", "0.0.0")
+    assert len({k, k_mi, gt.reference_key(p)}) == 3, "versions must be part of the key"
+    with pytest.raises(ValueError, match="JSON"):
+        gt.reference_key({"t": object()})
+    with pytest.raises(ValueError, match="JSON"):
+        gt.reference_key({"nan": float("nan")})
+    with pytest.raises(ValueError, match="dict"):
+        gt.reference_key([1, 2])
+
+
+def test_key_names_the_cache_folder(tmp_path):
+    ref, _ = run(tmp_path, max_spp=8)
+    assert ref.path == tmp_path / gt.reference_key(payload(), spp_per_batch=4)
+    assert ref.key == ref.path.name
+
+
+# ---------------------------------------------------------------------------------- statistics
+
+def test_stderr_shrinks_and_matches_spread(tmp_path):
+    res, spb = 32, 4
+    a8, fn = run(tmp_path, res, max_spp=8 * spb)
+    a32, fn2 = run(tmp_path, res, max_spp=32 * spb)  # continues the same key
+    assert fn.calls == fn2.calls == 1 and a32.meta["n_batches"] == 32 and a32.spp == 128
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x, dtype=np.float64))))
+    ratio = rms(a8.stderr) / rms(a32.stderr)
+    assert 1.9 < ratio < 2.1, f"stderr should shrink as 1/sqrt(n): 8 -> 32 batches gave ratio {ratio}"
+    abs_noise = lambda r: r.rel_noise * float(np.mean(r.mean, dtype=np.float64))  # rel_noise's definition
+    assert abs_noise(a8) / abs_noise(a32) == pytest.approx(ratio, rel=1e-5)
+    b32, _ = run(tmp_path, res, max_spp=32 * spb, seed_base=10_000)  # disjoint seeds: independent
+    assert b32.path != a32.path
+    spread = rms(a32.mean - b32.mean) / np.sqrt(np.mean(a32.stderr.astype(np.float64) ** 2
+                                                        + b32.stderr.astype(np.float64) ** 2))
+    assert 0.85 < spread < 1.15, f"difference of independent references / predicted stderr = {spread}"
+
+
+def test_stored_statistics_match_batches(monkeypatch, tmp_path):
+    rec = Recorder(monkeypatch)
+    ref, _ = run(tmp_path, max_spp=6 * 4, seed_base=7)
+    assert rec.seeds == list(range(7, 13))
+    mean, se, rn = prefix_stats(rec.images, 6)
+    np.testing.assert_allclose(ref.mean, mean, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(ref.stderr, se, rtol=1e-4, atol=1e-7)
+    assert ref.rel_noise == pytest.approx(rn, rel=1e-5)
+    m = ref.meta
+    assert (m["spp"], m["n_batches"], m["spp_per_batch"], m["seeds"]) == (24, 6, 4, [7, 12])
+    assert m["complete"] and m["stop_reason"] == "max_spp" and m["time_s"] > 0
+    assert m["payload"] == payload() and m["versions"]["mitsuba"] == mi.__version__
+    assert m["integrator"] == {"type": "volpath", "max_depth": 2, "hide_emitters": True}
+
+
+# ------------------------------------------------------------------------------------------- cache
+
+def test_cache_hit_does_no_work(tmp_path):
+    ref, fn = run(tmp_path, max_spp=16)
+    files = {p.name: p.stat().st_mtime_ns for p in ref.path.iterdir()}
+    again = gt.render_reference(SceneFn(fail=True), payload(), tmp_path, spp_per_batch=4, max_spp=16,
+                                progress=False)
+    fewer = gt.render_reference(SceneFn(fail=True), payload(), tmp_path, spp_per_batch=4, max_spp=8,
+                                progress=False)  # more spp than asked is fine
+    assert {p.name: p.stat().st_mtime_ns for p in ref.path.iterdir()} == files, "a cache hit must not write"
+    for r in (again, fewer):
+        assert np.array_equal(r.mean, ref.mean) and np.array_equal(r.stderr, ref.stderr) and r.spp == 16
+    for loaded in (gt.load_reference(ref.key, tmp_path), gt.load_reference(ref.path)):
+        assert np.array_equal(loaded.mean, ref.mean) and np.array_equal(loaded.stderr, ref.stderr)
+        assert loaded.meta == ref.meta
+
+
+def test_more_spp_continues_and_equals_fresh_run(tmp_path):
+    run(tmp_path / "a", max_spp=12)
+    cont, fn = run(tmp_path / "a", max_spp=24)
+    fresh, _ = run(tmp_path / "b", max_spp=24)
+    assert fn.calls == 1 and cont.meta["n_batches"] == 6
+    np.testing.assert_allclose(cont.mean, fresh.mean, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(cont.stderr, fresh.stderr, rtol=1e-4, atol=1e-7)
+
+
+def test_killed_run_resumes_and_equals_uninterrupted(monkeypatch, tmp_path):
+    rec = Recorder(monkeypatch, fail_at=3)
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "a", max_spp=32)
+    folder = tmp_path / "a" / gt.reference_key(payload(), spp_per_batch=4)
+    assert not (folder / gt.META_FILE).exists()
+    with np.load(folder / gt.STATE_FILE) as z:  # last good state: exactly the 3 finished batches
+        assert z["batches"].tolist() == [0, 1, 2] and int(z["spp"]) == 12
+        np.testing.assert_allclose(z["total"], np.sum(rec.images, axis=0, dtype=np.float64), rtol=1e-12)
+    rec.fail_at = None
+    resumed, _ = run(tmp_path / "a", max_spp=32)
+    assert rec.seeds == list(range(8)), "resume must continue with the next seed, not restart"
+    monkeypatch.undo()
+    fresh, _ = run(tmp_path / "b", max_spp=32)
+    np.testing.assert_allclose(resumed.mean, fresh.mean, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(resumed.stderr, fresh.stderr, rtol=1e-4, atol=1e-7)
+
+
+def test_max_time_stops_sessions_then_completes(tmp_path):
+    sessions = []
+    while not sessions or not sessions[-1].complete:
+        ref, fn = run(tmp_path / "a", max_spp=16, max_time_s=0)
+        sessions.append(ref)
+        assert len(sessions) <= 4
+    assert [r.meta["n_batches"] for r in sessions] == [1, 2, 3, 4]
+    assert [r.meta["stop_reason"] for r in sessions] == ["max_time_s"] * 3 + ["max_spp"]
+    assert sessions[0].rel_noise is None and np.all(np.isnan(sessions[0].stderr))
+    assert gt.load_reference(sessions[1].path).meta["n_batches"] == 4
+    fresh, _ = run(tmp_path / "b", max_spp=16)
+    np.testing.assert_allclose(sessions[-1].mean, fresh.mean, rtol=1e-6, atol=1e-7)
+    assert sessions[-1].meta["time_s"] > sessions[0].meta["time_s"]
+
+
+def test_target_rel_noise_stop(monkeypatch, tmp_path):
+    rec = Recorder(monkeypatch)
+    run(tmp_path / "all", max_spp=24 * 4)
+    noise = {n: prefix_stats(rec.images, n)[2] for n in range(2, 25)}
+    target = 0.5 * (noise[10] + noise[14])
+    expect = next(n for n in range(4, 25) if noise[n] <= target)  # first n >= min_batches meeting it
+    assert 4 < expect < 24
+    ref, _ = run(tmp_path / "t", max_spp=24 * 4, target_rel_noise=target, min_batches=4)
+    assert ref.meta["n_batches"] == expect and ref.meta["stop_reason"] == "target_rel_noise"
+    assert ref.rel_noise == pytest.approx(noise[expect], rel=1e-5) and ref.rel_noise <= target
+    # Looser target: satisfied by the store, nothing rendered. Tighter: continues.
+    hit = gt.render_reference(SceneFn(fail=True), payload(), tmp_path / "t", spp_per_batch=4, max_spp=96,
+                              target_rel_noise=2 * target, min_batches=4, progress=False)
+    assert hit.meta["n_batches"] == expect
+    tighter, _ = run(tmp_path / "t", max_spp=24 * 4, target_rel_noise=noise[expect] * 0.9, min_batches=4)
+    assert tighter.meta["n_batches"] > expect
+    # A target every estimate meets: min_batches decides.
+    easy, _ = run(tmp_path / "easy", max_spp=24 * 4, target_rel_noise=100.0, min_batches=5)
+    assert easy.meta["n_batches"] == 5
+
+
+# ---------------------------------------------------------------------------------- damaged cache
+
+def test_corrupt_state_is_discarded_with_warning(tmp_path):
+    ref, _ = run(tmp_path, max_spp=8)
+    (ref.path / gt.STATE_FILE).write_bytes(b"not a zip file")
+    with pytest.warns(gt.CacheWarning, match="state.npz"):
+        again, fn = run(tmp_path, max_spp=8)
+    assert fn.calls == 1 and (ref.path / (gt.STATE_FILE + ".bad")).exists()
+    np.testing.assert_allclose(again.mean, ref.mean, rtol=1e-6, atol=1e-7)
+
+
+def test_state_of_other_key_or_shape_is_not_mixed(tmp_path):
+    a, _ = run(tmp_path, max_spp=8)
+    b = gt.render_reference(SceneFn(), payload(tag="other"), tmp_path, spp_per_batch=4, max_spp=8, progress=False)
+    os.replace(b.path / gt.STATE_FILE, a.path / gt.STATE_FILE)  # a state of another key in a's folder
+    with pytest.warns(gt.CacheWarning, match="belongs to key"):
+        a2, fn = run(tmp_path, max_spp=8)
+    assert fn.calls == 1
+    np.testing.assert_allclose(a2.mean, a.mean, rtol=1e-6, atol=1e-7)
+    # Same payload, different film size (a payload that forgot the resolution): restarted, not mixed.
+    scene24 = SceneFn(res=24)
+    with pytest.warns(gt.CacheWarning, match="film renders"):
+        c = gt.render_reference(scene24, payload(), tmp_path, spp_per_batch=4, max_spp=16, progress=False)
+    assert c.mean.shape == (24, 24, 3) and c.meta["n_batches"] == 4
+
+
+def test_non_finite_batch_keeps_last_good_state(monkeypatch, tmp_path):
+    rec = Recorder(monkeypatch, nan_at=2)
+    with pytest.raises(RuntimeError, match="non-finite"):
+        run(tmp_path, max_spp=16)
+    folder = tmp_path / gt.reference_key(payload(), spp_per_batch=4)
+    with np.load(folder / gt.STATE_FILE) as z:
+        assert z["batches"].tolist() == [0, 1] and np.all(np.isfinite(z["total"]))
+
+
+def test_load_reference_errors(tmp_path):
+    with pytest.raises(gt.CacheError, match="not a reference folder"):
+        gt.load_reference("0123456789abcdef", tmp_path)
+    ref, _ = run(tmp_path, max_spp=8)
+    meta = json.loads((ref.path / gt.META_FILE).read_text())
+    meta["n_batches"] = 99
+    (ref.path / gt.META_FILE).write_text(json.dumps(meta))
+    with pytest.raises(gt.CacheError, match="mean.exr"):
+        gt.load_reference(ref.path)
+    (ref.path / gt.META_FILE).unlink()
+    with pytest.raises(gt.CacheError, match="meta.json"):
+        gt.load_reference(ref.key, tmp_path)
+
+
+def test_bad_arguments_and_quiet_mode(tmp_path, capsys):
+    for kw in ({"min_batches": 1}, {"spp_per_batch": 0}, {"target_rel_noise": -1.0}, {"max_time_s": -1},
+               {"seed_base": -1}, {"seed_base": 2**32 - 1, "max_spp": 8}):
+        with pytest.raises(ValueError):
+            run(tmp_path, **kw)
+    with pytest.raises(ValueError, match="mitsuba.Scene"):
+        run(tmp_path, max_spp=4, scene_fn=lambda: "not a scene")
+    capsys.readouterr()
+    run(tmp_path, max_spp=8)
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""

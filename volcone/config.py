@@ -1,0 +1,171 @@
+"""Scene configs: one TOML file per scene (volume, transfer function, camera, lights, phase, cone parameters).
+
+A config is plain data; :mod:`volcone.scene` turns it into a Mitsuba scene. Every field is checked here,
+so a typo or a wrong type gives an error that names the file and the field instead of a Dr.Jit traceback.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .paths import configs_dir
+
+LIGHTING_MODELS = ("ao", "shadow", "both")
+
+# Defaults; every key that a config may hold appears here (unknown keys are refused).
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "volume": {"dataset": None, "file": None, "dims": None, "dtype": None, "spacing": None,
+               "byte_order": "little", "resample": None, "downsample": 1},
+    "transfer": {"kind": "opacity", "values": None, "alpha": None, "extinction": None, "color": None,
+                 "density_scale": 1.0, "name": ""},
+    "camera": {"azimuth": 30.0, "elevation": 20.0, "distance": 2.4, "fov": 35.0, "up": [0.0, 0.0, 1.0],
+               "resolution": [512, 512], "target": [0.0, 0.0, 0.0]},
+    "lighting": {"model": "ao", "ambient": 1.0, "ao_half_angle": 20.0, "sun_direction": [-0.5, -0.3, -1.0],
+                 "sun_half_angle": 2.0, "sun_irradiance": 4.0 * math.pi, "cone_weight": 0.5,
+                 "hide_emitters": True},
+    "cone": {},  # passed through to the gaussian_cone integrator as XML parameters
+    "reference": {"spp_per_batch": 64, "max_spp": 4096, "target_rel_noise": 0.0},
+}
+TOP_KEYS = ("name", "description", "paper") + tuple(DEFAULTS)
+
+
+class ConfigError(ValueError):
+    """A config file or table is invalid; the message names the file and the field."""
+
+
+@dataclass
+class Config:
+    name: str
+    volume: dict
+    transfer: dict
+    camera: dict
+    lighting: dict
+    cone: dict
+    reference: dict
+    description: str = ""
+    paper: dict = field(default_factory=dict)
+    source: str = "<dict>"
+
+    def to_dict(self) -> dict:
+        d = {k: copy.deepcopy(getattr(self, k)) for k in ("name", "description", "paper") + tuple(DEFAULTS)}
+        return d
+
+    def replace(self, **tables) -> "Config":
+        """A copy with some tables updated, e.g. ``cfg.replace(camera={'resolution': [64, 64]})``."""
+        d = self.to_dict()
+        for k, v in tables.items():
+            if isinstance(v, dict) and isinstance(d.get(k), dict):
+                d[k].update(v)
+            else:
+                d[k] = v
+        return from_dict(d, self.source)
+
+
+def _check_vec(where: str, v, n: int, positive=False) -> list[float]:
+    try:
+        vals = [float(x) for x in v]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: expected a list of {n} numbers, got {v!r}") from None
+    if len(vals) != n or not all(math.isfinite(x) for x in vals) or (positive and min(vals) <= 0):
+        raise ConfigError(f"{where}: expected {n} finite{' positive' if positive else ''} numbers, got {v!r}")
+    return vals
+
+
+def _check_num(where: str, v, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{where}: expected a finite number, got {v!r}")
+    bad = (v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi))
+    if bad:
+        rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+        raise ConfigError(f"{where}: {v!r} is outside the accepted range {rng}")
+    return float(v)
+
+
+def from_dict(d: dict, source: str = "<dict>") -> Config:
+    """Validate a config table and fill in the defaults."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{source}: a config must be a table, got {type(d).__name__}")
+    unknown = set(d) - set(TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown top-level key(s) {sorted(unknown)}; accepted: {list(TOP_KEYS)}")
+    tables = {}
+    for t, defaults in DEFAULTS.items():
+        given = d.get(t, {})
+        if not isinstance(given, dict):
+            raise ConfigError(f"{source}: [{t}] must be a table")
+        if t != "cone":
+            bad = set(given) - set(defaults)
+            if bad:
+                raise ConfigError(f"{source}: unknown key(s) {sorted(bad)} in [{t}]; accepted: {sorted(defaults)}")
+        merged = copy.deepcopy(defaults)
+        merged.update(copy.deepcopy(given))
+        tables[t] = merged
+    w = lambda t, k: f"{source}: [{t}] {k}"  # noqa: E731
+
+    v = tables["volume"]
+    if (v["dataset"] is None) == (v["file"] is None):
+        raise ConfigError(f"{source}: [volume] needs exactly one of 'dataset' (a name from "
+                          "../shared/data/catalog.json) or 'file' (a path)")
+    if v["spacing"] is not None:
+        v["spacing"] = _check_vec(w("volume", "spacing"), v["spacing"], 3, positive=True)
+    if v["resample"] is not None:
+        v["resample"] = [int(_check_num(w("volume", "resample"), x, 1, 1 << 14)) for x in v["resample"]]
+        if len(v["resample"]) != 3:
+            raise ConfigError(f"{w('volume', 'resample')}: expected 3 integers (x, y, z)")
+    v["downsample"] = int(_check_num(w("volume", "downsample"), v["downsample"], 1, 64))
+
+    c = tables["camera"]
+    c["azimuth"] = _check_num(w("camera", "azimuth"), c["azimuth"])
+    c["elevation"] = _check_num(w("camera", "elevation"), c["elevation"], -89.9, 89.9)
+    c["distance"] = _check_num(w("camera", "distance"), c["distance"], 0.0, 1e6, lo_open=True)
+    c["fov"] = _check_num(w("camera", "fov"), c["fov"], 0.0, 179.0, lo_open=True)
+    c["up"] = _check_vec(w("camera", "up"), c["up"], 3)
+    c["target"] = _check_vec(w("camera", "target"), c["target"], 3)
+    res = c["resolution"]
+    if (not isinstance(res, (list, tuple)) or len(res) != 2
+            or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 16384 for x in res)):
+        raise ConfigError(f"{w('camera', 'resolution')}: expected [width, height], integers in 1..16384, got {res!r}")
+
+    li = tables["lighting"]
+    if li["model"] not in LIGHTING_MODELS:
+        raise ConfigError(f"{w('lighting', 'model')}: {li['model']!r}; accepted: {list(LIGHTING_MODELS)}")
+    li["ambient"] = _check_num(w("lighting", "ambient"), li["ambient"], 0.0)
+    li["ao_half_angle"] = _check_num(w("lighting", "ao_half_angle"), li["ao_half_angle"], 0, 90, True, True)
+    li["sun_half_angle"] = _check_num(w("lighting", "sun_half_angle"), li["sun_half_angle"], 0, 90, False, True)
+    li["sun_irradiance"] = _check_num(w("lighting", "sun_irradiance"), li["sun_irradiance"], 0.0)
+    li["cone_weight"] = _check_num(w("lighting", "cone_weight"), li["cone_weight"], 0.0, 1.0)
+    li["sun_direction"] = _check_vec(w("lighting", "sun_direction"), li["sun_direction"], 3)
+    if sum(x * x for x in li["sun_direction"]) == 0:
+        raise ConfigError(f"{w('lighting', 'sun_direction')}: must not be the zero vector")
+
+    r = tables["reference"]
+    r["spp_per_batch"] = int(_check_num(w("reference", "spp_per_batch"), r["spp_per_batch"], 1, 1 << 16))
+    r["max_spp"] = int(_check_num(w("reference", "max_spp"), r["max_spp"], 1, 1 << 24))
+    r["target_rel_noise"] = _check_num(w("reference", "target_rel_noise"), r["target_rel_noise"], 0.0, 1.0)
+
+    name = d.get("name") or Path(source).stem
+    return Config(name=str(name), description=str(d.get("description", "")), paper=dict(d.get("paper", {})),
+                  source=source, **tables)
+
+
+def load_config(name_or_path: str | Path) -> Config:
+    """Load a config by path, or by name from ``configs/`` (``engine`` -> ``configs/engine.toml``)."""
+    p = Path(name_or_path)
+    if not p.suffix and not p.exists():
+        p = configs_dir() / f"{name_or_path}.toml"
+    if not p.is_file():
+        known = ", ".join(sorted(x.stem for x in configs_dir().glob("*.toml")))
+        raise ConfigError(f"config {str(name_or_path)!r} not found (no file {p}); known configs: {known}")
+    try:
+        d = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return from_dict(d, str(p))
+
+
+def list_configs() -> list[str]:
+    return sorted(x.stem for x in configs_dir().glob("*.toml"))
