@@ -15,8 +15,22 @@ from .scene_lighting import (UnsupportedSceneError, ambient_lobes, check_grid_al
 
 PRESETS = {
     # METHOD.md 1.2-1.12 as published: opacity-space filtering, isolated-Gaussian normalization, gap of
-    # 3 sigma_0 before the first sample, no darkness knob (user weight 1).
-    "paper": dict(pyramid_mode="opacity", initial_step=3.0),
+    # 3 sigma_0 before the first sample (nothing sampled there), shading at the step centre, no darkness knob.
+    "paper": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=0.0,
+                  analytic_first=True, shade_at="centre", termination=0.01, shading="steps"),
+    # The paper, plus an unfiltered march of the medium's own extinction from the apex until the cone's
+    # radius reaches 2 sigma_0 (at least 3 sigma_0 out): the self-occlusion that the gap drops, without the
+    # over-wide sigma_0 blur near the apex. Measured against volpath it roughly halves the paper's error.
+    "improved": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=2.0,
+                     analytic_first=False, shade_at="centre", termination=0.01, shading="steps"),
+    # Experimental (METHOD.md 3): filtering in extinction space with unit amplitude, which is exact for
+    # homogeneous media; an unfiltered march of the medium's own extinction while the cone is thinner
+    # than `near_field` sigma_0 in radius (the self-occlusion that the gap drops); the shading point of a
+    # primary step at the expected scattering depth inside it (dense surfaces are thinner than a step), or
+    # (shading="sampled") one shading point per pixel sample drawn from the primary ray's own scattering
+    # distribution, as volpath does, so that the lighting is evaluated where light actually scatters.
+    "accurate": dict(pyramid_mode="extinction", initial_step=0.0, amplitude="unit", near_field=2.0,
+                     analytic_first=False, shade_at="expected", termination=1e-3, shading="sampled"),
 }
 
 _SPLIT_TILT = {3: 1.0 - 1.0 / 2.1547, 7: 1.0 - 1.0 / 3.01}  # tilt / theta, METHOD 1.7
@@ -37,7 +51,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
      * - preset
        - |string|
-       - Parameter set: ``paper`` (faithful to Campagnolo & Celes 2019, METHOD.md). (Default: ``paper``)
+       - Parameter set: ``paper`` (faithful to Campagnolo & Celes 2019, METHOD.md), ``improved`` (the paper
+         plus an unfiltered near field at the apex) or ``accurate`` (experimental: extinction-space
+         filtering, unit amplitude, sampled shading point; see README). (Default: ``improved``)
      * - split
        - |int|
        - Cone splitting of the ambient-occlusion cone: 1, 3 or 7 sub-cones. (Default: 3)
@@ -63,13 +79,22 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
          spacing. sigma_0 is one voxel of this level. (Default: 0)
      * - initial_step
        - |float|
-       - Distance from the cone apex to its first sample, in units of sigma_0. (Default: preset's, 3)
+       - Distance from the cone apex to its first sample, in units of sigma_0 (paper: 3). (Default: preset's)
+     * - near_field
+       - |float|
+       - March the unfiltered extinction from the apex until the cone radius reaches this many sigma_0,
+         then continue with the Gaussian samples; 0 disables it (paper). (Default: preset's)
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light. (Default: 0.1)
+     * - shading
+       - |string|
+       - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
+         ``sampled``: march the primary ray for its transmittance only, then evaluate the cones once per
+         pixel sample at a scattering point drawn from T(t) sigma_t(t), weighted by 1 - T. (Default: preset's)
      * - hide_emitters
        - |bool|
        - Hide the environment seen directly through the medium. (Default: false)
@@ -86,7 +111,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        self.preset = props.get("preset", "paper")
+        self.preset = props.get("preset", "improved")
         if self.preset not in PRESETS:
             raise ValueError(f"gaussian_cone: preset={self.preset!r}; accepted: {sorted(PRESETS)}")
         pre = PRESETS[self.preset]
@@ -95,7 +120,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         self.occlusion_distance = self._float(props, "occlusion_distance", -1.0)
         self.shadow_distance = self._float(props, "shadow_distance", -1.0)
         self.step_size = self._float(props, "step_size", 0.5, lo=1e-3, hi=64)
-        self.termination = self._float(props, "termination", 0.01, lo=0.0, hi=1.0)
+        self.termination = self._float(props, "termination", pre["termination"], lo=0.0, hi=1.0)
         self.pyramid_resolution = self._int(props, "pyramid_resolution", 0)
         if self.pyramid_resolution < 0 or 0 < self.pyramid_resolution < 2:
             raise ValueError(f"gaussian_cone: pyramid_resolution={self.pyramid_resolution}; accepted: 0 (native) "
@@ -107,6 +132,14 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         self.shadow_min_angle = self._float(props, "shadow_min_angle", 0.1, lo=1e-3, hi=45.0)
         self.hide_emitters = props.get("hide_emitters", False)
         self.pyramid_mode = pre["pyramid_mode"]
+        self.amplitude = pre["amplitude"]
+        self.analytic_first = pre["analytic_first"]
+        self.shade_at = pre["shade_at"]
+        self.shading = props.get("shading", pre["shading"])
+        if self.shading not in ("steps", "sampled"):
+            raise ValueError(f"gaussian_cone: shading={self.shading!r}; accepted: 'steps' (light every primary "
+                             "step, the paper) or 'sampled' (one scattering point per pixel sample)")
+        self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
         self._cache_key = None
         self._setup = None
 
@@ -145,7 +178,8 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         h = hashlib.sha1(grid.sigma_t.tobytes())
         h.update(repr((grid.box_min, grid.box_max, self.pyramid_resolution, self.pyramid_mode,
                        self.initial_step, self.split, self.shadow_split, self.occlusion_distance,
-                       self.shadow_distance, self.sphere_cones, self.shadow_min_angle,
+                       self.shadow_distance, self.sphere_cones, self.shadow_min_angle, self.near_field,
+                       self.amplitude, self.analytic_first,
                        [(s.to_light, s.half_angle_deg, s.power) for s in suns], env is not None,
                        id(grid.medium.phase_function()))).encode())
         key = h.hexdigest()
@@ -178,20 +212,30 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         b.tables = {}
 
         def add_table(name, half_angle, split, length):
+            near = 0.0
+            if self.near_field > 0:
+                # until the radius reaches near_field sigma_0, and at least 3 sigma_0 so that the first
+                # Gaussian sample does not reach back over the apex
+                near = min(max(self.near_field / math.tan(math.radians(half_angle)), 3.0) * b.sigma0, length)
             t = build_cone_table(half_angle, split, length, sigma0=b.sigma0,
-                                 initial_step=self.initial_step * b.sigma0)
+                                 initial_step=max(self.initial_step * b.sigma0, near))
             level = np.minimum(np.asarray(t.level, np.int64), b.n_levels - 1)
             start = len(rows["pos"])
+            amp = np.asarray(t.amplitude, float) if self.amplitude == "paper" else np.ones(len(level))
+            weight = np.asarray(t.weight, float).copy()
+            if not self.analytic_first:
+                weight[0] = 0.0  # the near field (or nothing, by choice) covers [0, first sample]
             rows["pos"].extend(np.asarray(t.position, float))
             rows["level"].extend(level)
-            rows["amp"].extend(np.asarray(t.amplitude, float))
-            rows["weight"].extend(np.asarray(t.weight, float))
+            rows["amp"].extend(amp)
+            rows["weight"].extend(weight)
             n_cones = np.asarray(t.n_cones)
             end = start + len(n_cones)
             s3 = start + int(np.sum(n_cones == 1))
             s7 = s3 + int(np.sum(n_cones == 3))
+            n_near = int(math.ceil(near / (0.5 * min(grid.spacing_xyz)))) if near > 0 else 0
             b.tables[name] = dict(range=(start, s3, s7, end), half_angle=half_angle, split=split,
-                                  length=length, n=len(n_cones))
+                                  length=length, n=len(n_cones), near=near, n_near=n_near)
 
         L_ao = self.occlusion_distance if self.occlusion_distance >= 0 else diag
         L_sh = self.shadow_distance if self.shadow_distance >= 0 else diag
@@ -290,7 +334,10 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             return list(acc), list(last), prev
 
         zero = mi.Float(0.0)
-        acc, last, prev = run(start, s3, [axis], [zero], [zero], mi.Float(0.0))
+        tau0 = zero
+        if t["n_near"] > 0:
+            tau0 = self._near_field(b, p, axis, t["near"], t["n_near"], max_dist, active)
+        acc, last, prev = run(start, s3, [axis], [tau0], [zero], mi.Float(0.0))
         if s7 > s3:  # 1 -> 3: each sub-cone inherits the single cone's state
             a3 = _SPLIT_TILT[3] * theta
             dirs3 = [sub_dir(a3, math.radians(az)) for az in (30.0, 150.0, 270.0)]
@@ -311,6 +358,28 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         c7 = math.cos(_SPLIT_TILT[7] * theta)
         outer = sum(dr.exp(-a) for a in acc[1:])
         return (dr.exp(-acc[0]) + c7 * outer) / (1 + 6 * c7)
+
+    @staticmethod
+    def _near_field(b, p, axis, near, n_near, max_dist, active):
+        """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis."""
+        h = near / n_near
+        k = mi.UInt32(0)
+        n = dr.opaque(mi.UInt32, n_near)
+        end = dr.minimum(max_dist, near)
+
+        def cond(k, tau):
+            return active & (k < n) & (mi.Float(k) * h < end)
+
+        def body(k, tau):
+            s0 = mi.Float(k) * h
+            seg = dr.minimum(s0 + h, end) - s0
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = p + (s0 + 0.5 * seg) * axis
+            _, _, sig = b.medium.get_scattering_coefficients(mei, active)
+            return k + 1, tau + sig[0] * seg
+
+        _, tau = dr.while_loop((k, mi.Float(0.0)), cond, body, labels=("k", "tau"), label="near_field")
+        return tau
 
     def _env_radiance(self, b, d, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
@@ -360,6 +429,8 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         b = self._prepare(scene)
+        if self.shading == "sampled":
+            return self._sample_scattering_point(b, sampler, ray, active)
         ray = mi.Ray3f(ray)
         bbox = mi.BoundingBox3f(mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max))
         hit, t0, t1 = bbox.ray_intersect(ray)
@@ -386,13 +457,72 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             albedo = sigma_s / dr.maximum(st, 1e-30)
             att = dr.exp(-st * seg)
             lit = active & (st > 0) & (dr.max(albedo) > 0)
-            S = self._inscattered(b, mei.p, wi, lit)
+            p_shade = mei.p
+            if self.shade_at == "expected":
+                # mean depth of a scattering event in a step of constant extinction, from the step's start
+                x = st * seg
+                depth = dr.select(x > 1e-3, 1 / dr.maximum(st, 1e-30) - seg * att / dr.maximum(1 - att, 1e-30),
+                                  0.5 * seg)
+                p_shade = ray(dr.maximum(t - 0.5 * h, t0) + depth)
+            S = self._inscattered(b, p_shade, wi, lit)
             L = L + dr.select(lit, T * (1 - att) * albedo * S, 0.0)
             return t + h, T * att, L
 
         t, T, L = dr.while_loop((t, T, L), cond, body, labels=("t", "T", "L"), label="primary")
         if b.env is not None and not self.hide_emitters:
             L += dr.select(hit, T, 1.0) * self._env_radiance(b, ray.d, mi.Bool(True))
+        return L, mi.Bool(True), []
+
+    def _primary_march(self, b, ray, t0, t1, t_start, active, stop):
+        """March optical depth from t_start; stop where `stop(tau_before, tau_after)` holds or at t1.
+
+        Returns (t of the last step's start, step length, tau before that step, sigma_t there, tau total).
+        """
+        h = b.step
+        tau_max = -math.log(max(self.termination, 1e-12))
+
+        def cond(t, tau, seg, sig, done):
+            return active & ~done & (t < t1) & (tau < tau_max)
+
+        def body(t, tau, seg, sig, done):
+            seg = dr.minimum(h, t1 - t)
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = ray(t + 0.5 * seg)
+            _, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
+            sig = sigma_t[0]
+            tau_next = tau + sig * seg
+            done = stop(tau, tau_next)
+            return dr.select(done, t, t + seg), dr.select(done, tau, tau_next), seg, sig, done
+
+        state = (mi.Float(t_start), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Bool(False))
+        t, tau, seg, sig, done = dr.while_loop(state, cond, body, labels=("t", "tau", "seg", "sig", "done"),
+                                               label="primary_tau")
+        return t, seg, tau, sig, done
+
+    def _sample_scattering_point(self, b, sampler, ray, active):
+        ray = mi.Ray3f(ray)
+        bbox = mi.BoundingBox3f(mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max))
+        hit, t0, t1 = bbox.ray_intersect(ray)
+        t0 = dr.maximum(t0, 0.0)
+        active = mi.Bool(active) & hit & (t1 > t0)
+        # pass 1: total optical depth through the box (up to the termination depth)
+        _, _, tau_tot, _, _ = self._primary_march(b, ray, t0, t1, t0, active, lambda a, c: mi.Bool(False))
+        T_tot = dr.exp(-tau_tot)
+        # pass 2: the point where the optical depth reaches tau*, tau* ~ T(t) sigma_t(t) restricted to the box
+        u = sampler.next_1d(active)
+        tau_star = -dr.log(dr.maximum(1 - u * (1 - T_tot), 1e-30))
+        t, seg, tau, sig, found = self._primary_march(b, ray, t0, t1, t0, active,
+                                                      lambda a, c: c >= tau_star)
+        t_s = t + dr.clip((tau_star - tau) / dr.maximum(sig, 1e-30), 0.0, seg)
+        mei = dr.zeros(mi.MediumInteraction3f)
+        mei.p = ray(t_s)
+        sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
+        albedo = sigma_s / dr.maximum(sigma_t[0], 1e-30)
+        lit = active & found & (sigma_t[0] > 0) & (dr.max(albedo) > 0) & (T_tot < 1)
+        S = self._inscattered(b, mei.p, -ray.d, lit)
+        L = dr.select(lit, (1 - T_tot) * albedo * S, 0.0)
+        if b.env is not None and not self.hide_emitters:
+            L += dr.select(active, T_tot, dr.select(hit, 1.0, 1.0)) * self._env_radiance(b, ray.d, mi.Bool(True))
         return L, mi.Bool(True), []
 
     def aov_names(self):

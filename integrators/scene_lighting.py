@@ -73,7 +73,8 @@ def _plugin_name(obj) -> str:
     n = type(obj).__name__
     if n in ("Emitter", "PhaseFunction") and hasattr(obj, "class_name"):
         n = obj.class_name()
-    return {"ConstantBackgroundEmitter": "constant", "EnvironmentMapEmitter": "envmap",
+    return {"ConstantBackgroundEmitter": "constant", "EnvironmentMapEmitter": "envmap", "PointLight": "point",
+            "SpotLight": "spot", "AreaLight": "area",
             "DirectionalEmitter": "directional", "ConeLight": "cone_light"}.get(n, n)
 
 

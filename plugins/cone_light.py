@@ -9,6 +9,29 @@ import mitsuba as mi
 #: Accepted range of ``half_angle`` in degrees: 0 included (a ``directional`` light), 90 excluded.
 HALF_ANGLE_RANGE_DEG = (0.0, 90.0)
 
+#: Radius (scene units) of the sphere, centred on the origin, assumed to hold the scene until
+#: :func:`attach_scene` gives the real one. Mitsuba 3.9 does not forward ``Emitter.set_scene`` to Python
+#: emitters, so this is what ``sample_direction`` uses after a plain ``mi.load_dict``. It only has to be
+#: larger than the scene: shadow rays stop at 2 x this distance. At 1e5 the float32 rounding of the far
+#: point costs about 1e-7 rad of direction.
+DEFAULT_SCENE_RADIUS = 1.0e5
+
+
+def attach_scene(scene) -> int:
+    """Give every ``cone_light`` of ``scene`` the scene's bounding sphere (what ``set_scene`` does in C++).
+
+    Mitsuba 3.9's Python trampoline does not forward ``set_scene`` to Python emitters, so call this once
+    after loading a scene. ``sample_direction`` is correct without it (see
+    :data:`DEFAULT_SCENE_RADIUS`); ``sample_ray`` (light tracing) needs it. Returns how many lights
+    were updated.
+    """
+    count = 0
+    for emitter in scene.emitters():
+        if getattr(emitter, "is_cone_light", False):
+            emitter.set_scene(scene)
+            count += 1
+    return count
+
 
 def check_half_angle_deg(value, where: str = "cone_light") -> float:
     """Return ``value`` as a float if ``0 <= value < 90`` (degrees), else raise ValueError naming the parameter."""
@@ -119,6 +142,12 @@ class ConeLight(mi.Emitter):
     ``eval_direction`` returns :math:`L` inside the cone (:math:`E` when :math:`\alpha = 0`), so that
     ``eval_direction / ds.pdf`` equals the sampling weight.
 
+    **Scene bounds.** Like ``directional``, the light places its sample points beyond the scene's
+    bounding sphere. Mitsuba 3.9 does not forward ``set_scene`` to emitters written in Python, so until
+    :func:`attach_scene` (``volcone.plugins.cone_light.attach_scene(scene)``) is called the light
+    assumes a sphere of radius :data:`DEFAULT_SCENE_RADIUS` = 1e5 around the origin: emitter sampling
+    is then still correct for any smaller scene, while ``sample_ray`` (light tracing) refuses to run.
+
     For integrators, the parameters are also Python attributes: ``half_angle_deg`` (float, degrees),
     ``direction`` (``mi.ScalarVector3f``, unit, world space, direction of travel), ``irradiance`` and
     ``radiance`` (tuples of 3 floats; ``radiance`` is None when :math:`\alpha = 0`), ``solid_angle_sr``.
@@ -176,9 +205,10 @@ class ConeLight(mi.Emitter):
         self._ey = tuple(float(m[r][1]) for r in range(3))
         self._ez = tuple(float(m[r][2]) for r in range(3))
 
-        # Until set_scene: the unit bounding sphere, as directional does.
+        # Until set_scene / attach_scene: a sphere much larger than any scene of this project.
         self._center = (0.0, 0.0, 0.0)
-        self._radius = 1.0
+        self._radius = DEFAULT_SCENE_RADIUS
+        self._scene_known = False
 
         self.m_needs_sample_3 = not self._delta
         self.m_flags = mi.EmitterFlags.DeltaDirection | mi.EmitterFlags.Infinite
@@ -199,7 +229,12 @@ class ConeLight(mi.Emitter):
 
     # ------------------------------------------------------------------ Emitter interface
 
+    #: Marks instances for :func:`attach_scene` (isinstance fails across module reloads).
+    is_cone_light = True
+
     def set_scene(self, scene):
+        """Bounding sphere of ``scene`` (not called by Mitsuba for Python emitters: see attach_scene)."""
+        self._scene_known = True
         bbox = scene.bbox()
         eps = float(mi.math.RayEpsilon)
         if bbox.valid():
@@ -246,6 +281,10 @@ class ConeLight(mi.Emitter):
 
     def sample_ray(self, time, wavelength_sample, spatial_sample, direction_sample, active=True):
         """A ray entering the scene's bounding sphere from the light; weight E * pi R^2 (the flux)."""
+        if not self._scene_known:
+            raise RuntimeError("cone_light.sample_ray: the scene's bounding sphere is unknown (Mitsuba does "
+                               "not call set_scene on Python emitters); call "
+                               "volcone.plugins.cone_light.attach_scene(scene) after loading the scene")
         offset = mi.warp.square_to_uniform_disk_concentric(spatial_sample)
         d = -self._to_light(direction_sample)
         if self._delta:
@@ -263,6 +302,13 @@ class ConeLight(mi.Emitter):
         wavelengths, wav_weight = self.sample_wavelengths(si, wavelength_sample, active)
         weight = wav_weight * (math.pi * self._radius ** 2)
         return mi.Ray3f(origin, d, time, wavelengths), weight
+
+    def sample_position(self, time, sample, active=True):
+        # No position to sample at infinity; like directional in JIT modes, a NaN density.
+        return mi.PositionSample3f(), mi.Float(math.nan)
+
+    def pdf_position(self, ps, active=True):
+        return mi.Float(0.0)
 
     def sample_wavelengths(self, si, sample, active=True):
         # RGB variants: no wavelengths; the weight is the irradiance.

@@ -335,7 +335,7 @@ def _make_meta(state: _State, doc: dict, rel_noise: float | None, mean_value: fl
         "seed_base": state.seed_base, "seeds": [state.seed_base, state.seed_base + state.n - 1],
         "time_s": state.time_s, "rel_noise": rel_noise, "mean_value": mean_value,
         "shape": list(state.shape), "integrator": doc["integrator"],
-        "payload": json.loads(_canonical_json(doc["payload"], "key payload")),
+        "payload": json.loads(json.dumps(doc["payload"], default=_json_default)),  # as given, not normalized
         "versions": doc["versions"], "format_version": FORMAT_VERSION,
         "created": state.created, "updated": _utc_now(),
     }
@@ -381,10 +381,10 @@ def _outputs_current(folder: Path, state: _State, complete: bool) -> dict | None
 # -------------------------------------------------------------------------------------------- render
 
 def default_cache_root() -> Path:
-    """``<volcone cache>/groundtruth`` (see :func:`volcone.paths.cache_dir`)."""
+    """``<volcone cache>/reference`` (see :func:`volcone.paths.cache_dir`; the folder volcone.render uses)."""
     from volcone.paths import cache_dir
 
-    return cache_dir() / "groundtruth"
+    return cache_dir() / "reference"
 
 
 def _render_batch(scene, integrator, spp: int, seed: int) -> np.ndarray:
@@ -409,7 +409,7 @@ def _stop_reason(state: _State | None, max_spp: int, target_rel_noise: float | N
         return None
     if state.spp >= max_spp:
         return "max_spp"
-    if target_rel_noise is not None and state.n > min_batches:
+    if target_rel_noise is not None and state.n >= min_batches:
         rn = _state_rel_noise(state)
         if rn is not None and rn <= target_rel_noise:
             return "target_rel_noise"

@@ -3,7 +3,6 @@
 Scene: a cube with a null BSDF around a grey homogeneous medium under a constant emitter, seen by a
 small perspective camera with a box filter, so batches are a few milliseconds each.
 """
-import hashlib
 import json
 import os
 

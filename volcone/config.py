@@ -67,6 +67,8 @@ class Config:
 
 def _check_vec(where: str, v, n: int, positive=False) -> list[float]:
     try:
+        if isinstance(v, (str, bytes)):  # iterable, but "111" is not [1, 1, 1]
+            raise TypeError
         vals = [float(x) for x in v]
     except (TypeError, ValueError):
         raise ConfigError(f"{where}: expected a list of {n} numbers, got {v!r}") from None
@@ -83,6 +85,14 @@ def _check_num(where: str, v, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=
         rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
         raise ConfigError(f"{where}: {v!r} is outside the accepted range {rng}")
     return float(v)
+
+
+def _check_int(where: str, v, lo: int, hi: int) -> int:
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ConfigError(f"{where}: expected an integer in [{lo}, {hi}], got {v!r}")
+    return int(_check_num(where, v, lo, hi))
 
 
 def from_dict(d: dict, source: str = "<dict>") -> Config:
@@ -113,10 +123,10 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     if v["spacing"] is not None:
         v["spacing"] = _check_vec(w("volume", "spacing"), v["spacing"], 3, positive=True)
     if v["resample"] is not None:
-        v["resample"] = [int(_check_num(w("volume", "resample"), x, 1, 1 << 14)) for x in v["resample"]]
-        if len(v["resample"]) != 3:
-            raise ConfigError(f"{w('volume', 'resample')}: expected 3 integers (x, y, z)")
-    v["downsample"] = int(_check_num(w("volume", "downsample"), v["downsample"], 1, 64))
+        if not isinstance(v["resample"], (list, tuple)) or len(v["resample"]) != 3:
+            raise ConfigError(f"{w('volume', 'resample')}: expected 3 integers (x, y, z), got {v['resample']!r}")
+        v["resample"] = [_check_int(w("volume", "resample"), x, 1, 1 << 14) for x in v["resample"]]
+    v["downsample"] = _check_int(w("volume", "downsample"), v["downsample"], 1, 64)
 
     c = tables["camera"]
     c["azimuth"] = _check_num(w("camera", "azimuth"), c["azimuth"])
@@ -124,6 +134,8 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     c["distance"] = _check_num(w("camera", "distance"), c["distance"], 0.0, 1e6, lo_open=True)
     c["fov"] = _check_num(w("camera", "fov"), c["fov"], 0.0, 179.0, lo_open=True)
     c["up"] = _check_vec(w("camera", "up"), c["up"], 3)
+    if sum(x * x for x in c["up"]) == 0:
+        raise ConfigError(f"{w('camera', 'up')}: must not be the zero vector")
     c["target"] = _check_vec(w("camera", "target"), c["target"], 3)
     res = c["resolution"]
     if (not isinstance(res, (list, tuple)) or len(res) != 2
@@ -141,12 +153,16 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     li["sun_direction"] = _check_vec(w("lighting", "sun_direction"), li["sun_direction"], 3)
     if sum(x * x for x in li["sun_direction"]) == 0:
         raise ConfigError(f"{w('lighting', 'sun_direction')}: must not be the zero vector")
+    if not isinstance(li["hide_emitters"], bool):
+        raise ConfigError(f"{w('lighting', 'hide_emitters')}: expected true or false, got {li['hide_emitters']!r}")
 
     r = tables["reference"]
-    r["spp_per_batch"] = int(_check_num(w("reference", "spp_per_batch"), r["spp_per_batch"], 1, 1 << 16))
-    r["max_spp"] = int(_check_num(w("reference", "max_spp"), r["max_spp"], 1, 1 << 24))
+    r["spp_per_batch"] = _check_int(w("reference", "spp_per_batch"), r["spp_per_batch"], 1, 1 << 16)
+    r["max_spp"] = _check_int(w("reference", "max_spp"), r["max_spp"], 1, 1 << 24)
     r["target_rel_noise"] = _check_num(w("reference", "target_rel_noise"), r["target_rel_noise"], 0.0, 1.0)
 
+    if not isinstance(d.get("paper", {}), dict):
+        raise ConfigError(f"{source}: 'paper' must be a table, got {d['paper']!r}")
     name = d.get("name") or Path(source).stem
     return Config(name=str(name), description=str(d.get("description", "")), paper=dict(d.get("paper", {})),
                   source=source, **tables)

@@ -101,7 +101,7 @@ def _emitter_dicts(li: dict) -> dict:
     if li["model"] in ("ao", "both") and li["ambient"] > 0:
         em["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": [li["ambient"]] * 3}}
     if li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0:
-        em["sun"] = {"type": "cone_light", "direction": list(_normalize(li["sun_direction"])),
+        em["sun"] = {"type": "cone_light", "direction": _normalize(li["sun_direction"]).tolist(),
                      "half_angle": li["sun_half_angle"],
                      "irradiance": {"type": "rgb", "value": [li["sun_irradiance"]] * 3}}
     return em
@@ -123,7 +123,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
     import mitsuba as mi
 
     sigma_t, albedo, world = grids if grids is not None else medium_grids(cfg)
-    T = mi.ScalarTransform4f
+    T = mi.ScalarTransform4d  # double precision, as the XML parser: dict and XML scenes render identically
     w = [float(x) for x in world]
     half = [0.5 * x for x in w]
     grid_to_world = T().translate([-h for h in half]) @ T().scale(w)
@@ -165,13 +165,14 @@ def _xml_value(name: str, v) -> str:
     if isinstance(v, int):
         return f'<integer name="{name}" value="{v}"/>'
     if isinstance(v, float):
-        return f'<float name="{name}" value="{v!r}"/>'
+        return f'<float name="{name}" value="{float(v)!r}"/>'
     if isinstance(v, str):
         return f'<string name="{name}" value={quoteattr(v)}/>'
     if isinstance(v, dict) and v.get("type") == "rgb":
         return f'<rgb name="{name}" value="{", ".join(repr(float(x)) for x in v["value"])}"/>'
     if isinstance(v, (list, tuple)) and len(v) == 3:
-        return f'<vector name="{name}" x="{v[0]!r}" y="{v[1]!r}" z="{v[2]!r}"/>'
+        x, y, z = (repr(float(c)) for c in v)  # float(): numpy scalars' repr is 'np.float64(...)'
+        return f'<vector name="{name}" x="{x}" y="{y}" z="{z}"/>'
     raise ConfigError(f"cannot write parameter {name}={v!r} as Mitsuba XML")
 
 

@@ -1,0 +1,116 @@
+"""gaussian_cone: exact cases, closed forms, refusals, determinism."""
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
+
+PRESETS = ("paper", "improved", "accurate")
+
+
+def _chain(exc) -> str:
+    """All messages of an exception and its causes (mi.render wraps the integrator's own error)."""
+    out = []
+    while exc is not None:
+        out.append(str(exc))
+        exc = exc.__cause__ or exc.__context__
+    return " | ".join(out)
+
+
+def _render(scene, spp=4, seed=0, **params):
+    import mitsuba as mi
+
+    integ = mi.load_dict({"type": "gaussian_cone", **params})
+    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_empty_medium_gives_exactly_the_background(preset):
+    scene = slab_scene(sigma_t=0.0, model="ao")
+    np.testing.assert_array_equal(_render(scene, preset=preset, hide_emitters=False), 1.0)
+    np.testing.assert_array_equal(_render(scene, preset=preset, hide_emitters=True), 0.0)
+
+
+@pytest.mark.parametrize("tau,d", [(0.2, 10.0), (0.05, 20.0), (1.0, 10.0)])
+def test_homogeneous_slab_ao_against_closed_form(tau, d):
+    """Measured (README): paper +33..+86 % (the isolated-Gaussian normalization and the 3 sigma_0 gap);
+    accurate within 8 % for half-angles up to 20 degrees."""
+    for ha in (5.0, 20.0):
+        cf = slab_ao_closed_form(tau, d, 0.8, ha)
+        ratios = {p: centre_value(_render(slab_scene(tau, d, 0.8, "ao", ha), preset=p, hide_emitters=True)) / cf
+                  for p in PRESETS}
+        print(f"slab tau={tau} d={d} half-angle={ha}: ratio to closed form {ratios}")
+        assert abs(ratios["accurate"] - 1) < 0.10
+        assert 1.2 < ratios["paper"] < 2.0  # the paper's known under-occlusion of uniform media (METHOD 3.2)
+        assert all(0 < r < 2.5 for r in ratios.values())
+
+
+@pytest.mark.parametrize("tau", [0.05, 0.2, 1.0])
+def test_homogeneous_slab_shadow_against_closed_form(tau):
+    cf = slab_shadow_closed_form(tau, 10.0, 0.8)
+    got = centre_value(_render(slab_scene(tau, 10.0, 0.8, "shadow"), preset="accurate", hide_emitters=True))
+    assert abs(got / cf - 1) < 0.08
+
+
+def test_ao_factor_never_exceeds_the_unoccluded_value():
+    """With AO = 1 a slab gives albedo (1 - e^{-tau d}); the cone can only take light away."""
+    for p in PRESETS:
+        v = centre_value(_render(slab_scene(0.5, 10.0, 0.8, "ao", 20.0), preset=p, hide_emitters=True))
+        assert 0 < v <= 0.8 * (1 - math.exp(-5.0)) + 1e-6
+
+
+def test_denser_never_brighter_per_unit_scattering():
+    """Doubling sigma_t and halving albedo keeps the scattering coefficient but adds extinction: darker."""
+    a = centre_value(_render(slab_scene(0.2, 10.0, 0.8, "ao", 20.0), hide_emitters=True))
+    b = centre_value(_render(slab_scene(0.4, 10.0, 0.4, "ao", 20.0), hide_emitters=True))
+    assert b < a
+
+
+def test_same_seed_same_image_and_finite():
+    from volcone.config import load_config
+    from volcone.scene import load_scene
+
+    cfg = load_config("bonsai").replace(volume={"downsample": 8})
+    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
+    a = _render(scene, seed=3)
+    b = _render(scene, seed=3)
+    np.testing.assert_array_equal(a, b)
+    assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
+
+
+def test_refuses_unsupported_emitter_by_name():
+    import mitsuba as mi
+
+    scene = slab_scene(0.2, model="shadow")
+    d = {"type": "scene", "slab": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "homogeneous", "sigma_t": 1.0}},
+         "lamp": {"type": "point", "position": [0, 0, 5]},
+         "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
+    scene = mi.load_dict(d)
+    with pytest.raises(Exception) as e:
+        _render(scene)
+    assert "emitter plugin 'PointLight'" in _chain(e.value) or "'point'" in _chain(e.value)
+
+
+def test_refuses_scene_without_medium():
+    import mitsuba as mi
+
+    scene = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
+    with pytest.raises(Exception) as e:
+        _render(scene)
+    assert "no shape with an interior medium" in _chain(e.value)
+
+
+@pytest.mark.parametrize("params,word", [({"split": 2}, "split"), ({"preset": "fast"}, "preset"),
+                                         ({"step_size": -1.0}, "step_size"), ({"shading": "x"}, "shading")])
+def test_bad_parameters_name_the_parameter(params, word):
+    import mitsuba as mi
+
+    with pytest.raises(Exception) as e:
+        mi.load_dict({"type": "gaussian_cone", **params})
+    assert f"gaussian_cone: {word}=" in _chain(e.value)
