@@ -1,0 +1,206 @@
+"""The `volcone` command, in-process through volcone.cli.main: doctor, render, compare, scene, and the
+exit status 2 with a one-line message (no traceback) for bad input."""
+import re
+
+import drjit as dr
+import imageio.v3 as iio
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from volcone.cli import main
+from volcone.config import load_config
+from volcone.images import read_exr, read_exr_metadata, write_exr
+from volcone.render import render_config
+
+SMALL_TOML = """\
+name = "tiny_engine"
+description = "engine block on a 32x32x16 grid, for tests"
+
+[volume]
+dataset = "engine"
+resample = [32, 32, 16]
+
+[transfer]
+kind = "opacity"
+values = [0, 60, 67, 83, 90, 160, 170, 255]
+alpha  = [0, 0, 0.05, 0.05, 0, 0, 0.99, 0.99]
+color  = [0.8, 0.8, 0.8]
+
+[camera]
+resolution = [16, 16]
+
+[lighting]
+model = "both"
+
+[cone]
+split = 3
+"""
+
+
+@pytest.fixture(autouse=True)
+def sandbox(tmp_path, monkeypatch):
+    """Caches and default outputs (out/...) go to tmp_path, never into the repository."""
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.fixture
+def small_config(tmp_path):
+    p = tmp_path / "tiny_engine.toml"
+    p.write_text(SMALL_TOML)
+    return p
+
+
+def run(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+# ---------------------------------------------------------------- doctor
+
+
+def test_doctor(capsys):
+    rc, out, err = run(capsys, "doctor")
+    assert rc == 0, out + err
+    variant = re.search(r"^variant\s+(\S+)$", out, re.M)
+    assert variant and variant.group(1) == mi.variant()
+    if mi.variant().startswith("llvm"):
+        llvm = re.search(r"^LLVM\s+(\S+)$", out, re.M)
+        assert llvm and llvm.group(1) == ".".join(str(x) for x in dr.detail.llvm_version())
+        assert int(llvm.group(1).split(".")[0]) >= 16  # Dr.Jit 1.5 aborts with older LLVMs
+    assert re.search(r"^kernel\s+ok \(117\.99\d\)$", out, re.M)  # sum_i min(i, 3) sqrt(i), i < 16
+    assert re.search(r"^status\s+ok$", out, re.M)
+
+
+def test_doctor_kernel_value():
+    """The closed form that doctor's check kernel must print."""
+    assert f"{sum(min(i, 3) * i ** 0.5 for i in range(16)):.3f}" == "117.993"
+
+
+# ---------------------------------------------------------------- render
+
+
+def test_render_config_writes_exr_and_png(capsys, tmp_path, small_config):
+    out_exr = tmp_path / "res" / "tiny.exr"
+    rc, out, err = run(capsys, "render", small_config, "--spp", 2, "--seed", 3, "-o", out_exr)
+    assert rc == 0, err
+    assert out_exr.is_file() and out_exr.with_suffix(".png").is_file()
+    assert str(out_exr) in out and "16x16" in out and "spp=2" in out
+    img = read_exr(out_exr)
+    assert img.shape == (16, 16, 3) and np.all(np.isfinite(img)) and img.max() > 0
+    png = iio.imread(out_exr.with_suffix(".png"))
+    assert png.shape == (16, 16, 3) and png.dtype == np.uint8
+    meta = read_exr_metadata(out_exr)
+    assert meta["spp"] == 2 and meta["target"] == str(small_config) and meta["seconds"] > 0
+    # the same image as rendering the config through the library, same integrator and seed
+    ref, _, _ = render_config(load_config(small_config), "gaussian_cone", spp=2, seed=3, warm_runs=0)
+    assert np.allclose(img, ref, rtol=1e-5, atol=1e-7)
+
+
+def test_render_integrator_and_defines(capsys, tmp_path, small_config):
+    out_exr = tmp_path / "vp.exr"
+    rc, out, err = run(capsys, "render", small_config, "-i", "volpath", "-D", "max_depth=2",
+                       "-D", "rr_depth=100", "--spp", 2, "--seed", 1, "--res", 8, 6, "-o", out_exr)
+    assert rc == 0, err
+    img = read_exr(out_exr)
+    assert img.shape == (6, 8, 3)
+    assert read_exr_metadata(out_exr)["params"] == {"max_depth": 2, "rr_depth": 100}  # parsed as integers
+    ref, _, _ = render_config(load_config(small_config), "volpath", spp=2, seed=1, resolution=(8, 6),
+                              params={"rr_depth": 100}, warm_runs=0)
+    assert np.allclose(img, ref, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["render", "no_such_config_xyz"], ["no_such_config_xyz", "not found", "known configs", "engine"]),
+    (["render", "{cfg}", "-D", "split"], ["-D 'split'", "NAME=VALUE"]),
+    (["render", "{tmp}/missing.xml"], ["missing.xml", "does not exist"]),
+    (["render", "{tmp}/missing.toml"], ["missing.toml", "not found"]),
+    (["scene", "no_such_config_xyz", "{tmp}/sc"], ["no_such_config_xyz", "not found"]),
+    (["compare", "{tmp}/a.exr", "{tmp}/b.exr"], ["a.exr", "does not exist"]),
+], ids=["unknown-config", "define-without-=", "missing-xml", "missing-toml", "scene-unknown-config",
+        "compare-missing"])
+def test_bad_input_exits_2_with_message(capsys, tmp_path, small_config, argv, words):
+    argv = [a.format(cfg=small_config, tmp=tmp_path) for a in argv]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    rc, out, err = run(capsys, *argv)
+    assert rc == 2
+    assert err.startswith(f"volcone {argv[0]}: error: ")
+    assert err.count("\n") == 1 and "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_bad_config_field_exits_2(capsys, tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(SMALL_TOML.replace("resolution = [16, 16]", "resolution = [16, 16]\nfov = 0.0"))
+    rc, out, err = run(capsys, "render", p)
+    assert rc == 2 and str(p) in err and "[camera] fov" in err and "Traceback" not in err
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeError,
+                   reason="cli.main does not catch the RuntimeError that mi.load_dict raises for a bad "
+                          "plugin parameter or name (a Mitsuba traceback instead of exit 2)")
+@pytest.mark.parametrize("extra", [["-D", "split=5"], ["-D", "no_such_param=1"], ["-i", "no_such_integrator"]],
+                         ids=["bad-value", "unknown-param", "unknown-integrator"])
+def test_bad_integrator_parameter_exits_2(capsys, tmp_path, small_config, extra):
+    rc, out, err = run(capsys, "render", small_config, *extra, "-o", tmp_path / "x.exr")
+    assert rc == 2 and "Traceback" not in err
+
+
+# ---------------------------------------------------------------- compare
+
+
+def test_compare_prints_metrics_and_writes_error_map(capsys, tmp_path):
+    ref = np.full((12, 20, 3), 0.5, np.float32)
+    test = ref * np.float32(1.1)
+    write_exr(tmp_path / "ref.exr", ref)
+    write_exr(tmp_path / "test.exr", test)
+    rc, out, err = run(capsys, "compare", tmp_path / "test.exr", tmp_path / "ref.exr")
+    assert rc == 0, err
+    metrics = {m.group(1): float(m.group(2)) for m in re.finditer(r"^(\w+)\s+([-+0-9.eE]+|inf|nan)\b", out, re.M)}
+    # A = 1.1 B with B constant: RMSE = 0.1 * 0.5, relative RMSE = 0.1
+    assert metrics["rmse"] == pytest.approx(0.05, rel=1e-4)
+    assert metrics["rel_rmse"] == pytest.approx(0.1, rel=1e-4)
+    assert {"psnr", "ssim", "flip", "ciede2000"} <= set(metrics)
+    err_map = tmp_path / "test.error.png"
+    assert f"error_map: {err_map}" in out
+    png = iio.imread(err_map)
+    assert png.shape == (12, 20, 3) and png.dtype == np.uint8
+    assert np.all(png == png[0, 0])  # a uniform 10 % error gives a uniform map
+
+    custom = tmp_path / "maps" / "err.png"
+    custom.parent.mkdir()
+    rc, out, err = run(capsys, "compare", tmp_path / "ref.exr", tmp_path / "ref.exr", "--error-map", custom)
+    assert rc == 0 and custom.is_file()
+    assert re.search(r"^rmse\s+0\b", out, re.M)
+
+
+def test_compare_shape_mismatch_exits_2(capsys, tmp_path):
+    write_exr(tmp_path / "a.exr", np.zeros((4, 4, 3), np.float32))
+    write_exr(tmp_path / "b.exr", np.zeros((4, 5, 3), np.float32))
+    rc, out, err = run(capsys, "compare", tmp_path / "a.exr", tmp_path / "b.exr")
+    assert rc == 2 and "shape" in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------- scene
+
+
+def test_scene_writes_xml_that_renders(capsys, tmp_path, small_config):
+    folder = tmp_path / "tiny_scene"
+    rc, out, err = run(capsys, "scene", small_config, folder, "--res", 8, 8, "--spp", 2)
+    assert rc == 0, err
+    xml = folder / "scene.xml"
+    assert str(xml) in out
+    assert sorted(p.name for p in folder.iterdir()) == ["albedo.vol", "scene.xml", "sigma_t.vol"]
+    text = xml.read_text()
+    assert '<integrator type="gaussian_cone">' in text and 'type="cone_light"' in text
+    assert '<integer name="width" value="8"/>' in text
+
+    out_exr = tmp_path / "from_xml.exr"
+    rc, out, err = run(capsys, "render", xml, "-o", out_exr)
+    assert rc == 0, err
+    img = read_exr(out_exr)
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
