@@ -8,12 +8,20 @@ def register_integrators() -> None:
 
     import mitsuba as mi
 
-    for module, name, cls in (("gaussian_cone", "gaussian_cone", "GaussianConeIntegrator"),):
+    for module, name, cls in (("gaussian_cone", "gaussian_cone", "GaussianConeIntegrator"),
+                              ("cone_mc", "cone_mc", "ConeMCIntegrator"),
+                              ("voxel_cone", "voxel_cone", "VoxelConeIntegrator"),
+                              ("sat", "sat", "SATIntegrator"),
+                              ("slice_dos", "slice_dos", "SliceDOSIntegrator")):
+        full = f"{__name__}.{module}"
         try:
-            mod = importlib.import_module(f"{__name__}.{module}")
+            mod = importlib.import_module(full)
         except ModuleNotFoundError as e:  # plugin not written yet
-            if e.name == f"{__name__}.{module}":
+            if e.name == full:
                 continue
             raise
+        # the classes derive from the *current* variant's mi.SamplingIntegrator: re-run the module so
+        # that a second variant gets its own classes
+        mod = importlib.reload(mod)
         klass = getattr(mod, cls)
         mi.register_integrator(name, lambda props, k=klass: k(props))

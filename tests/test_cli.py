@@ -100,16 +100,19 @@ def test_render_config_writes_exr_and_png(capsys, tmp_path, small_config):
 
 
 def test_render_integrator_and_defines(capsys, tmp_path, small_config):
-    out_exr = tmp_path / "vp.exr"
-    rc, out, err = run(capsys, "render", small_config, "-i", "volpath", "-D", "max_depth=2",
-                       "-D", "rr_depth=100", "--spp", 2, "--seed", 1, "--res", 8, 6, "-o", out_exr)
+    args = ["render", small_config, "-i", "volpath", "--spp", 2, "--seed", 1, "--res", 8, 6]
+    rc, out, err = run(capsys, *args, "-D", "max_depth=2", "-D", "rr_depth=100", "-o", tmp_path / "vp2.exr")
     assert rc == 0, err
-    img = read_exr(out_exr)
-    assert img.shape == (6, 8, 3)
-    assert read_exr_metadata(out_exr)["params"] == {"max_depth": 2, "rr_depth": 100}  # parsed as integers
+    img = read_exr(tmp_path / "vp2.exr")
+    assert img.shape == (6, 8, 3) and img.max() > 0
+    assert read_exr_metadata(tmp_path / "vp2.exr")["params"] == {"max_depth": 2, "rr_depth": 100}  # integers
     ref, _, _ = render_config(load_config(small_config), "volpath", spp=2, seed=1, resolution=(8, 6),
                               params={"rr_depth": 100}, warm_runs=0)
     assert np.allclose(img, ref, rtol=1e-5, atol=1e-7)
+    # the defines reach the integrator: max_depth=1 with hidden emitters sees nothing
+    rc, out, err = run(capsys, *args, "-D", "max_depth=1", "-o", tmp_path / "vp1.exr")
+    assert rc == 0, err
+    assert np.all(read_exr(tmp_path / "vp1.exr") == 0)
 
 
 @pytest.mark.parametrize("argv,words", [
