@@ -143,14 +143,12 @@ def test_bad_config_field_exits_2(capsys, tmp_path):
     assert rc == 2 and str(p) in err and "[camera] fov" in err and "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="cli.main does not catch the RuntimeError that mi.load_dict raises for a bad "
-                          "plugin parameter or name (a Mitsuba traceback instead of exit 2)")
 @pytest.mark.parametrize("extra", [["-D", "split=5"], ["-D", "no_such_param=1"], ["-i", "no_such_integrator"]],
                          ids=["bad-value", "unknown-param", "unknown-integrator"])
 def test_bad_integrator_parameter_exits_2(capsys, tmp_path, small_config, extra):
     rc, out, err = run(capsys, "render", small_config, *extra, "-o", tmp_path / "x.exr")
     assert rc == 2 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
 
 
 # ---------------------------------------------------------------- compare

@@ -92,6 +92,26 @@ def cmd_doctor(args) -> int:
     return 0 if ok else 1
 
 
+def _mitsuba(what: str, fn, *a, **kw):
+    """Run a Mitsuba loader; turn its RuntimeError into a one-line CLIError naming what was loaded."""
+    import re
+
+    try:
+        return fn(*a, **kw)
+    except RuntimeError as e:
+        text = []
+        exc = e
+        while exc is not None:
+            text.extend(str(exc).strip().splitlines())
+            exc = exc.__cause__ or exc.__context__
+        # the innermost Python error a plugin raised (Mitsuba embeds its traceback in the message), else
+        # the first line that is not "see above"
+        inner = [m.group(2) for m in (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t.strip()) for t in text) if m]
+        lines = [t for t in text if t.strip() and "see above" not in t and not t.startswith(" ")]
+        detail = inner[-1] if inner else (lines[0] if lines else str(e))
+        raise CLIError(f"{what}: {detail}") from None
+
+
 def _load_target(target: str, spp, res, integrator, defines, hide=None):
     """A config name/path or a Mitsuba XML file -> (scene, integrator object, label)."""
     import mitsuba as mi
@@ -102,12 +122,14 @@ def _load_target(target: str, spp, res, integrator, defines, hide=None):
     if target.endswith(".xml"):
         if not Path(target).is_file():
             raise CLIError(f"scene file {target!r} does not exist")
-        scene = mi.load_file(target)
-        integ = mi.load_dict({"type": integrator, **defines}) if integrator else scene.integrator()
+        scene = _mitsuba(f"scene {target}", mi.load_file, target)
+        integ = (_mitsuba(f"integrator {integrator!r}", mi.load_dict, {"type": integrator, **defines})
+                 if integrator else scene.integrator())
         return scene, integ, Path(target).stem
     cfg = load_config(target)
-    scene = load_scene(cfg, spp=spp, resolution=res, integrator=None)
-    integ = mi.load_dict(integrator_dict(cfg, integrator or "gaussian_cone", **defines))
+    scene = _mitsuba(f"config {cfg.source}", load_scene, cfg, spp=spp, resolution=res, integrator=None)
+    integ = _mitsuba(f"integrator {integrator or 'gaussian_cone'!r}", mi.load_dict,
+                     integrator_dict(cfg, integrator or "gaussian_cone", **defines))
     return scene, integ, cfg.name
 
 
@@ -119,16 +141,18 @@ def cmd_render(args) -> int:
 
     defines = _defines(args.define)
     scene, integ, label = _load_target(args.target, args.spp, args.res, args.integrator, defines)
+    name = args.integrator or ("scene" if args.target.endswith(".xml") else "gaussian_cone")
     t0 = time.perf_counter()
-    img = mi.render(scene, integrator=integ, spp=args.spp, seed=args.seed)
+    img = _mitsuba(f"rendering {label} with {name}", mi.render, scene, integrator=integ, spp=args.spp,
+                   seed=args.seed)
     dr.eval(img)
     dr.sync_thread()
     t1 = time.perf_counter() - t0
     img = np.array(img, np.float32)[..., :3]
-    out = Path(args.output or f"out/{label}_{args.integrator or 'scene'}.exr")
-    _write_outputs(img, out, {"target": args.target, "integrator": args.integrator, "params": defines,
+    out = Path(args.output or f"out/{label}_{name}.exr")
+    _write_outputs(img, out, {"target": args.target, "integrator": name, "params": defines,
                               "spp": args.spp, "seconds": t1})
-    print(f"{label}: {args.integrator or 'scene integrator'} {img.shape[1]}x{img.shape[0]} spp={args.spp} "
+    print(f"{label}: {name} {img.shape[1]}x{img.shape[0]} spp={args.spp} "
           f"in {t1:.2f} s (first render, compilation included) -> {out} (+ .png)")
     return 0
 
@@ -274,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_main)
 
     try:
-        from .evaluate import add_parser as add_eval
+        from .reference.evaluate import add_parser as add_eval
         add_eval(sub)
     except ImportError:
         pass

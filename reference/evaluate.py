@@ -1,0 +1,100 @@
+"""``volcone evaluate``: every config with gaussian_cone and with volpath, in one table.
+
+For each config: the cached volpath reference (max_depth=2), gaussian_cone's first render (set-up,
+precomputation and compilation included) and a warm one, and the errors (relative RMSE, its noise-corrected
+value, FLIP, mean CIEDE2000). Writes ``reference/results/evaluate.md`` and ``evaluate.json`` with images and
+error maps (``<config>_compare.png``). Finished configs are kept in the JSON, so a stopped run resumes.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def evaluate(configs, res=64, spp=8, ref_spp=512, downsample=1, params=None, out=RESULTS, progress=True,
+             resume=True) -> list[dict]:
+    from ..config import load_config
+    from ..images import atomic_write, write_png
+    from ..render import reference_for, render_config
+    from .figures import side_by_side
+    from .metrics import all_metrics
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    js = out / "evaluate.json"
+    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "downsample": downsample, "params": params or {}}
+    done = {}
+    if resume and js.is_file():
+        old = json.loads(js.read_text())
+        if old.get("settings") == settings:
+            done = {r["config"]: r for r in old["rows"]}
+    rows = []
+    for name in configs:
+        if name in done:
+            rows.append(done[name])
+            continue
+        cfg = load_config(name)
+        if downsample > 1:
+            cfg = cfg.replace(volume={"downsample": downsample})
+        ref = reference_for(cfg, resolution=(res, res), max_spp=ref_spp, progress=progress)
+        img, first, warm = render_config(cfg, "gaussian_cone", spp=spp, resolution=(res, res), params=params)
+        m = all_metrics(img, ref.mean, ref.stderr)
+        side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
+                     out / f"{name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
+        write_png(out / f"{name}_gaussian_cone.png", img)
+        row = {"config": name, "model": cfg.lighting["model"], "gc_first_s": first, "gc_warm_s": warm,
+               "volpath_s": ref.meta["time_s"], "volpath_spp": ref.meta["spp"],
+               "ref_rel_noise": m["ref_rel_noise"], "rel_rmse": m["rel_rmse"],
+               "rel_rmse_corrected": m["rel_rmse_corrected"], "flip": m["flip"], "ciede2000": m["ciede2000"]}
+        rows.append(row)
+        with atomic_write(js) as tmp:  # after every config: a stopped run resumes here
+            Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+        if progress:
+            print(f"{name}: rel RMSE {row['rel_rmse_corrected']:.3f} (corrected), gaussian_cone warm "
+                  f"{warm:.2f} s, volpath {row['volpath_s']:.1f} s", flush=True)
+    with atomic_write(js) as tmp:
+        Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+    with atomic_write(out / "evaluate.md") as tmp:
+        Path(tmp).write_text(format_table(rows, settings))
+    return rows
+
+
+def format_table(rows, settings) -> str:
+    s = settings
+    head = (f"Settings: {s['res']}x{s['res']} pixels, gaussian_cone {s['spp']} spp (params {s['params'] or 'default'}),"
+            f" volpath max_depth=2 {s['ref_spp']} spp, volumes downsampled {s['downsample']}x.\n\n"
+            "| config | model | gaussian_cone first (s) | warm (s) | volpath (s) | rel. RMSE | corrected | FLIP "
+            "| CIEDE2000 | ref. noise |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = [f"| {r['config']} | {r['model']} | {r['gc_first_s']:.2f} | {r['gc_warm_s']:.2f} | "
+             f"{r['volpath_s']:.1f} | {r['rel_rmse']:.3f} | {r['rel_rmse_corrected']:.3f} | {r['flip']:.3f} | "
+             f"{r['ciede2000']:.2f} | {r['ref_rel_noise']:.3f} |" for r in rows]
+    return head + "\n".join(lines) + "\n"
+
+
+def add_parser(sub):
+    s = sub.add_parser("evaluate", help="every config with gaussian_cone and volpath: times and errors table")
+    s.add_argument("configs", nargs="*", help="config names (default: all in configs/)")
+    s.add_argument("--res", type=int, default=64)
+    s.add_argument("--spp", type=int, default=8)
+    s.add_argument("--ref-spp", type=int, default=512)
+    s.add_argument("--downsample", type=int, default=1)
+    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    s.add_argument("--out", default=str(RESULTS))
+    s.add_argument("--fresh", action="store_true", help="ignore finished configs of an earlier run")
+    s.set_defaults(func=_cmd)
+
+
+def _cmd(args) -> int:
+    from .. import set_variant
+    from ..cli import _defines
+    from ..config import list_configs
+
+    set_variant(args.variant)
+    rows = evaluate(args.configs or list_configs(), res=args.res, spp=args.spp, ref_spp=args.ref_spp,
+                    downsample=args.downsample, params=_defines(args.define), out=args.out,
+                    resume=not args.fresh)
+    print(format_table(rows, {"res": args.res, "spp": args.spp, "ref_spp": args.ref_spp,
+                              "downsample": args.downsample, "params": _defines(args.define)}))
+    return 0
