@@ -8,36 +8,34 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_table import build_cone_table
+from .cone_kernels import Box, DevicePyramid, DeviceTables, cone_transmittance, opaque
+from .light_cache import LightCache
+from .occupancy import Occupancy
 from .pyramid import build_pyramid
 from .scene_lighting import (UnsupportedSceneError, ambient_lobes, check_grid_alignment, medium_grid,
                              scene_lights)
 
 PRESETS = {
     # METHOD.md 1.2-1.12 as published: opacity-space filtering, isolated-Gaussian normalization, gap of
-    # 3 sigma_0 before the first sample (nothing sampled there), shading at the step centre, no darkness knob.
+    # 3 sigma_0 before the first sample (nothing sampled there), lighting at every primary step, no
+    # darkness knob (user weight 1).
     "paper": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=0.0,
-                  analytic_first=True, shade_at="centre", termination=0.01, shading="steps"),
+                  analytic_first=True, termination=0.01, shading="steps"),
     # The paper, plus an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out): the self-occlusion that the gap drops, without the
-    # over-wide sigma_0 blur near the apex. Measured against volpath it roughly halves the paper's error.
+    # over-wide sigma_0 blur near the apex. Measured against volpath it cuts the paper's error 2-5x.
     "improved": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=2.0,
-                     analytic_first=False, shade_at="centre", termination=0.01, shading="steps"),
-    # Experimental (METHOD.md 3): filtering in extinction space with unit amplitude, which is exact for
-    # homogeneous media; an unfiltered march of the medium's own extinction while the cone is thinner
-    # than `near_field` sigma_0 in radius (the self-occlusion that the gap drops); the shading point of a
-    # primary step at the expected scattering depth inside it (dense surfaces are thinner than a step), or
-    # (shading="sampled") one shading point per pixel sample drawn from the primary ray's own scattering
-    # distribution, as volpath does, so that the lighting is evaluated where light actually scatters.
+                     analytic_first=False, termination=0.01, shading="steps"),
+    # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
+    # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
+    # scattering distribution T(t) sigma_t(t), as volpath does.
     "accurate": dict(pyramid_mode="extinction", initial_step=0.0, amplitude="unit", near_field=2.0,
-                     analytic_first=False, shade_at="expected", termination=1e-3, shading="sampled"),
+                     analytic_first=False, termination=1e-3, shading="sampled"),
 }
 
-_SPLIT_TILT = {3: 1.0 - 1.0 / 2.1547, 7: 1.0 - 1.0 / 3.01}  # tilt / theta, METHOD 1.7
 
-
-class _Buffers:
-    """Device arrays of one precomputation: the pyramid and the concatenated cone tables."""
+class _Setup:
+    """What one render needs on the device: medium, lights, pyramid, tables, occupancy, light cache."""
 
 
 class GaussianConeIntegrator(mi.SamplingIntegrator):
@@ -51,9 +49,8 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
      * - preset
        - |string|
-       - Parameter set: ``paper`` (faithful to Campagnolo & Celes 2019, METHOD.md), ``improved`` (the paper
-         plus an unfiltered near field at the apex) or ``accurate`` (experimental: extinction-space
-         filtering, unit amplitude, sampled shading point; see README). (Default: ``improved``)
+       - ``paper`` (faithful to Campagnolo & Celes 2019, METHOD.md), ``improved`` (the paper plus an
+         unfiltered near field at the apex) or ``accurate`` (experimental; see README). (Default: ``improved``)
      * - split
        - |int|
        - Cone splitting of the ambient-occlusion cone: 1, 3 or 7 sub-cones. (Default: 3)
@@ -72,7 +69,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - Step of the primary ray march, in voxels of the medium grid (smallest spacing). (Default: 0.5)
      * - termination
        - |float|
-       - The primary march stops once the transmittance from the eye falls below this. (Default: 0.01)
+       - The primary march stops once the transmittance from the eye falls below this. (Default: preset's)
      * - pyramid_resolution
        - |int|
        - Voxels along the longest axis of the base level of the Gaussian pyramid; 0: the medium grid's own
@@ -84,17 +81,29 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - |float|
        - March the unfiltered extinction from the apex until the cone radius reaches this many sigma_0,
          then continue with the Gaussian samples; 0 disables it (paper). (Default: preset's)
+     * - shading
+       - |string|
+       - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
+         ``sampled``: march the primary ray for its transmittance only, then evaluate the cones once per
+         pixel sample at a scattering point drawn from T(t) sigma_t(t), weighted by 1 - T. (Default: preset's)
+     * - light_cache
+       - |int|
+       - Object space (METHOD 1.11): evaluate the cones at the voxel centres of a grid with this many voxels
+         along the box's longest axis and read them back trilinearly; 0: image space (every shading point
+         traces its own cones). The shadow cache depends on light and medium only and is reused across
+         camera moves; the AO cache follows the eye. (Default: 0)
+     * - empty_space_block
+       - |int|
+       - Leap over empty blocks of this many voxels in the primary march; 0 disables. (Default: 8)
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light. (Default: 0.1)
-     * - shading
-       - |string|
-       - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
-         ``sampled``: march the primary ray for its transmittance only, then evaluate the cones once per
-         pixel sample at a scattering point drawn from T(t) sigma_t(t), weighted by 1 - T. (Default: preset's)
+     * - emission_absorption
+       - |bool|
+       - No lighting at all (in-scattered radiance 1): the emission-absorption floor of the benchmark. (Default: false)
      * - hide_emitters
        - |bool|
        - Hide the environment seen directly through the medium. (Default: false)
@@ -106,7 +115,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
     ``directional``/``cone_light`` (a shadow cone toward each, weighted by the phase function toward it).
     It computes volpath's single-scattering solution (``max_depth=2``) of that scene, with every
     transmittance toward a light replaced by the paper's Gaussian cone transparency, and refuses what it
-    cannot represent with an error that names the plugin.
+    cannot represent with an error that names the plugin. Only what the scene needs is computed: no AO
+    cones without an environment emitter, no shadow cone where the phase function is zero toward the light,
+    no lighting where the extinction or the albedo is zero, no marching through empty blocks.
     """
 
     def __init__(self, props: mi.Properties):
@@ -126,22 +137,29 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"gaussian_cone: pyramid_resolution={self.pyramid_resolution}; accepted: 0 (native) "
                              "or an integer >= 2")
         self.initial_step = self._float(props, "initial_step", pre["initial_step"], lo=0.0, hi=1e4)
+        self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
         self.sphere_cones = self._int(props, "sphere_cones", 8)
         if not 2 <= self.sphere_cones <= 64:
             raise ValueError(f"gaussian_cone: sphere_cones={self.sphere_cones}; accepted: 2..64")
         self.shadow_min_angle = self._float(props, "shadow_min_angle", 0.1, lo=1e-3, hi=45.0)
-        self.hide_emitters = props.get("hide_emitters", False)
-        self.pyramid_mode = pre["pyramid_mode"]
-        self.amplitude = pre["amplitude"]
-        self.analytic_first = pre["analytic_first"]
-        self.shade_at = pre["shade_at"]
+        self.light_cache = self._int(props, "light_cache", 0)
+        if self.light_cache < 0 or 0 < self.light_cache < 2 or self.light_cache > 1024:
+            raise ValueError(f"gaussian_cone: light_cache={self.light_cache}; accepted: 0 (image space) or 2..1024")
+        self.empty_space_block = self._int(props, "empty_space_block", 8)
+        if self.empty_space_block < 0 or self.empty_space_block > 256:
+            raise ValueError(f"gaussian_cone: empty_space_block={self.empty_space_block}; accepted: 0..256")
         self.shading = props.get("shading", pre["shading"])
         if self.shading not in ("steps", "sampled"):
             raise ValueError(f"gaussian_cone: shading={self.shading!r}; accepted: 'steps' (light every primary "
                              "step, the paper) or 'sampled' (one scattering point per pixel sample)")
-        self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
-        self._cache_key = None
-        self._setup = None
+        self.emission_absorption = bool(props.get("emission_absorption", False))
+        self.hide_emitters = bool(props.get("hide_emitters", False))
+        self.pyramid_mode = pre["pyramid_mode"]
+        self.amplitude = pre["amplitude"]
+        self.analytic_first = pre["analytic_first"]
+        self._caches = {}
+        # how often each precomputation ran: the tests check that unchanged inputs reuse them
+        self.stats = {"pyramid": 0, "tables": 0, "shadow_cache": 0, "ao_cache": 0}
 
     # ------------------------------------------------------------ parameters
 
@@ -168,234 +186,152 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     def to_string(self):
         return (f"GaussianConeIntegrator[preset={self.preset}, split={self.split}, "
-                f"shadow_split={self.shadow_split}, step_size={self.step_size}]")
+                f"shadow_split={self.shadow_split}, step_size={self.step_size}, light_cache={self.light_cache}]")
 
-    # ------------------------------------------------------------ precomputation
+    # ------------------------------------------------------------ precomputation (host, cached)
 
-    def _prepare(self, scene) -> _Buffers:
+    def _cached(self, kind: str, key: str, build):
+        slot = self._caches.get(kind)
+        if slot is not None and slot[0] == key:
+            return slot[1]
+        value = build()
+        self._caches[kind] = (key, value)
+        if kind in self.stats:
+            self.stats[kind] += 1
+        return value
+
+    @staticmethod
+    def _key(*parts) -> str:
+        h = hashlib.sha1()
+        for p in parts:
+            h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
+        return h.hexdigest()
+
+    def _eye(self, scene):
+        """(eye position or None, forward direction) of the scene's first sensor, in world space."""
+        sensor = scene.sensors()[0]
+        m = np.array(mi.traverse(sensor)["to_world"].matrix, dtype=float).reshape(4, 4)
+        fwd = m[:3, 2] / np.linalg.norm(m[:3, 2])
+        if "Orthographic" in sensor.class_name():
+            return None, fwd
+        return m[:3, 3], fwd
+
+    def _prepare(self, scene) -> _Setup:
         grid = medium_grid(scene)
         env, suns = scene_lights(scene)
-        h = hashlib.sha1(grid.sigma_t.tobytes())
-        h.update(repr((grid.box_min, grid.box_max, self.pyramid_resolution, self.pyramid_mode,
-                       self.initial_step, self.split, self.shadow_split, self.occlusion_distance,
-                       self.shadow_distance, self.sphere_cones, self.shadow_min_angle, self.near_field,
-                       self.amplitude, self.analytic_first,
-                       [(s.to_light, s.half_angle_deg, s.power) for s in suns], env is not None,
-                       id(grid.medium.phase_function()))).encode())
-        key = h.hexdigest()
-        if key == self._cache_key:
-            return self._setup
-        check_grid_alignment(grid)
-        b = _Buffers()
+        b = _Setup()
         b.grid, b.env, b.suns, b.medium = grid, env, suns, grid.medium
-        b.box_min, b.box_max = grid.box_min, grid.box_max
-        b.lobes = ambient_lobes(grid.medium, self.sphere_cones) if env is not None else None
-        world = np.subtract(grid.box_max, grid.box_min)
-        base_voxel = (float(world.max()) / self.pyramid_resolution if self.pyramid_resolution
-                      else float(min(grid.spacing_xyz)))
-        pyr = build_pyramid(grid.sigma_t, grid.spacing_xyz, base_voxel=base_voxel, mode=self.pyramid_mode)
-        flat, offsets, dims = pyr.flat()
-        b.sigma0 = float(pyr.sigma0)
-        b.pyr = mi.Float(np.asarray(flat, np.float32))
-        b.lvl_off = mi.UInt32(np.asarray(offsets, np.uint32))
-        dims = np.asarray(dims, np.int64).reshape(-1, 3)
-        b.lvl_n = [mi.UInt32(dims[:, k].astype(np.uint32)) for k in range(3)]
-        vox = np.asarray(pyr.voxel_size_xyz, np.float64).reshape(-1, 3)
-        b.lvl_inv_vox = [mi.Float((1.0 / vox[:, k]).astype(np.float32)) for k in range(3)]
-        sig = np.asarray(pyr.sigma, np.float64)
-        b.lvl_inv2sig2 = mi.Float((0.5 / sig ** 2).astype(np.float32))
-        b.n_levels = len(sig)
+        b.box = Box(grid.box_min, grid.box_max)
         b.step = self.step_size * float(min(grid.spacing_xyz))
+        b.lobes = None
+        if env is not None and not self.emission_absorption:
+            b.lobes = ambient_lobes(grid.medium, self.sphere_cones)
+        medium_key = self._key(grid.sigma_t, grid.box_min, grid.box_max, self.pyramid_resolution,
+                               self.pyramid_mode)
+
+        def build_pyr():
+            check_grid_alignment(grid)
+            world = np.subtract(grid.box_max, grid.box_min)
+            base_voxel = (float(world.max()) / self.pyramid_resolution if self.pyramid_resolution
+                          else float(min(grid.spacing_xyz)))
+            pyr = build_pyramid(grid.sigma_t, grid.spacing_xyz, base_voxel=base_voxel, mode=self.pyramid_mode)
+            occ = Occupancy(grid.sigma_t, b.box, self.empty_space_block) if self.empty_space_block else None
+            return DevicePyramid(pyr, b.box), occ
+
+        b.pyr, b.occ = self._cached("pyramid", medium_key, build_pyr)
+        b.occ = b.occ if self.empty_space_block else None
+
         diag = grid.diagonal
+        b.L_ao = self.occlusion_distance if self.occlusion_distance >= 0 else diag
+        b.L_sh = self.shadow_distance if self.shadow_distance >= 0 else diag
+        lob = b.lobes
+        wanted = []
+        if lob is not None and lob.cone_weight > 0 and b.L_ao > 0:
+            wanted.append(("ao", lob.cone_half_angle_deg, self.split, b.L_ao))
+        if lob is not None and lob.sphere_weights and b.L_ao > 0:
+            wanted.append(("sphere", lob.sphere_half_angle_deg, 3, b.L_ao))
+        if not self.emission_absorption and b.L_sh > 0:
+            for i, s in enumerate(suns):
+                wanted.append((f"sun{i}", max(s.half_angle_deg, self.shadow_min_angle), self.shadow_split, b.L_sh))
+        table_key = self._key(medium_key, wanted, self.initial_step, self.near_field, self.amplitude,
+                              self.analytic_first)
 
-        rows = {k: [] for k in ("pos", "level", "amp", "weight")}
-        b.tables = {}
+        def build_tables():
+            t = DeviceTables()
+            near_step = 0.5 * float(min(grid.spacing_xyz))
+            for name, ha, split, length in wanted:
+                t.add(name, ha, split, length, b.pyr.sigma0, b.pyr.n_levels, self.initial_step * b.pyr.sigma0,
+                      self.near_field, self.amplitude, self.analytic_first, near_step)
+            return t.upload()
 
-        def add_table(name, half_angle, split, length):
-            near = 0.0
-            if self.near_field > 0:
-                # until the radius reaches near_field sigma_0, and at least 3 sigma_0 so that the first
-                # Gaussian sample does not reach back over the apex
-                near = min(max(self.near_field / math.tan(math.radians(half_angle)), 3.0) * b.sigma0, length)
-            t = build_cone_table(half_angle, split, length, sigma0=b.sigma0,
-                                 initial_step=max(self.initial_step * b.sigma0, near))
-            level = np.minimum(np.asarray(t.level, np.int64), b.n_levels - 1)
-            start = len(rows["pos"])
-            amp = np.asarray(t.amplitude, float) if self.amplitude == "paper" else np.ones(len(level))
-            weight = np.asarray(t.weight, float).copy()
-            if not self.analytic_first:
-                weight[0] = 0.0  # the near field (or nothing, by choice) covers [0, first sample]
-            rows["pos"].extend(np.asarray(t.position, float))
-            rows["level"].extend(level)
-            rows["amp"].extend(amp)
-            rows["weight"].extend(weight)
-            n_cones = np.asarray(t.n_cones)
-            end = start + len(n_cones)
-            s3 = start + int(np.sum(n_cones == 1))
-            s7 = s3 + int(np.sum(n_cones == 3))
-            n_near = int(math.ceil(near / (0.5 * min(grid.spacing_xyz)))) if near > 0 else 0
-            b.tables[name] = dict(range=(start, s3, s7, end), half_angle=half_angle, split=split,
-                                  length=length, n=len(n_cones), near=near, n_near=n_near)
-
-        L_ao = self.occlusion_distance if self.occlusion_distance >= 0 else diag
-        L_sh = self.shadow_distance if self.shadow_distance >= 0 else diag
-        b.L_ao, b.L_sh = L_ao, L_sh
-        if b.lobes is not None and b.lobes.cone_weight > 0 and L_ao > 0:
-            add_table("ao", b.lobes.cone_half_angle_deg, self.split, L_ao)
-        if b.lobes is not None and b.lobes.sphere_weights and L_ao > 0:
-            add_table("sphere", b.lobes.sphere_half_angle_deg, 3, L_ao)
-        for i, s in enumerate(suns):
-            if L_sh > 0:
-                add_table(f"sun{i}", max(s.half_angle_deg, self.shadow_min_angle), self.shadow_split, L_sh)
-        if rows["pos"]:
-            b.t_pos = mi.Float(np.asarray(rows["pos"], np.float32))
-            b.t_level = mi.UInt32(np.asarray(rows["level"], np.uint32))
-            b.t_amp = mi.Float(np.asarray(rows["amp"], np.float32))
-            b.t_weight = mi.Float(np.asarray(rows["weight"], np.float32))
-        if b.lobes is not None and b.lobes.sphere_weights:
-            d = np.asarray(b.lobes.sphere_dirs, np.float32)
+        b.tables = self._cached("tables", table_key, build_tables)
+        if lob is not None and lob.sphere_weights:
+            d = np.asarray(lob.sphere_dirs, np.float32)
             b.sph_dir = [mi.Float(d[:, k]) for k in range(3)]
-            b.sph_w = mi.Float(np.asarray(b.lobes.sphere_weights, np.float32))
-        for v in list(b.__dict__.values()):
-            if isinstance(v, (mi.Float, mi.UInt32)):
-                dr.make_opaque(v)
-        b.pyramid = pyr
-        self._cache_key, self._setup = key, b
+            b.sph_w = mi.Float(np.asarray(lob.sphere_weights, np.float32))
+        b.cache = None
+        if self.light_cache and not self.emission_absorption:
+            b.cache = self._light_caches(scene, b, table_key)
         return b
 
-    # ------------------------------------------------------------ kernel pieces
+    def _light_caches(self, scene, b, table_key):
+        cache_key = self._key(table_key, self.light_cache)
+        cache = self._cached("light_cache_grid", cache_key, lambda: LightCache(b.box, self.light_cache))
+        occupied = self._occupied(b, cache.points)
+        suns = [i for i in range(len(b.suns)) if f"sun{i}" in b.tables.specs]
+        if suns:
+            def build_shadow():
+                def fn(p, active):
+                    return [cone_transmittance(b.pyr, b.tables, f"sun{i}", b.medium, p,
+                                               mi.Vector3f(*b.suns[i].to_light),
+                                               dr.minimum(b.box.exit_distance(p, mi.Vector3f(*b.suns[i].to_light)),
+                                                          opaque(b.L_sh)), active) for i in suns]
+                tex = cache.build("shadow", fn, len(suns), occupied)
+                dr.eval(tex.tensor())
+                return tex
+            self._cached("shadow_cache", self._key(cache_key, [(s.to_light, s.half_angle_deg) for s in b.suns]),
+                         build_shadow)
+        if b.env is not None and ("ao" in b.tables.specs or "sphere" in b.tables.specs):
+            eye, fwd = self._eye(scene)
 
-    def _tau_s(self, b, level, p):
-        """Filtered extinction of the pyramid at `level` (UInt32) and world point p; 0-padded Gaussian decay."""
-        bmin, bmax = mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max)
-        q = dr.clip(p, bmin, bmax)
-        fall = dr.exp(-dr.squared_norm(p - q) * dr.gather(mi.Float, b.lvl_inv2sig2, level))
-        off = dr.gather(mi.UInt32, b.lvl_off, level)
-        n = [dr.gather(mi.UInt32, b.lvl_n[k], level) for k in range(3)]
-        i0, i1, f = [], [], []
-        for k in range(3):
-            u = (q[k] - b.box_min[k]) * dr.gather(mi.Float, b.lvl_inv_vox[k], level) - 0.5
-            nk1 = mi.Float(n[k] - 1)
-            u = dr.clip(u, 0.0, nk1)
-            fl = dr.floor(u)
-            a = mi.UInt32(fl)
-            i0.append(a)
-            i1.append(dr.minimum(a + 1, n[k] - 1))
-            f.append(u - fl)
-        nx, nxy = n[0], n[0] * n[1]
-        acc = mi.Float(0.0)
-        for cz, wz in ((i0[2], 1 - f[2]), (i1[2], f[2])):
-            for cy, wy in ((i0[1], 1 - f[1]), (i1[1], f[1])):
-                base = off + cy * nx + cz * nxy
-                v0 = dr.gather(mi.Float, b.pyr, base + i0[0])
-                v1 = dr.gather(mi.Float, b.pyr, base + i1[0])
-                acc += wz * wy * dr.lerp(v0, v1, f[0])
-        return acc * fall
-
-    @staticmethod
-    def _exit_distance(b, p, d):
-        bbox = mi.BoundingBox3f(mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max))
-        _, _, t1 = bbox.ray_intersect(mi.Ray3f(p, d))
-        return dr.maximum(t1, 0.0)
-
-    def _cone_transmittance(self, b, table, p, axis, max_dist, active):
-        """Paper's T_Psi (METHOD 1.5-1.7): trapezoid over the sample table, split into 3/7 sub-cones."""
-        t = b.tables[table]
-        start, s3, s7, end = t["range"]
-        theta = math.radians(t["half_angle"])
-        frame = mi.Frame3f(axis)
-
-        def sub_dir(tilt, az):
-            st, ct = math.sin(tilt), math.cos(tilt)
-            return frame.to_world(mi.Vector3f(st * math.cos(az), st * math.sin(az), ct))
-
-        def run(j0, j1, dirs, acc, last, prev):
-            j = mi.UInt32(dr.opaque(mi.UInt32, j0))
-            j_end = dr.opaque(mi.UInt32, j1)
-            n = len(dirs)
-
-            def cond(j, acc, last, prev):
-                return active & (j < j_end) & (prev < max_dist)
-
-            def body(j, acc, last, prev):
-                pos = dr.gather(mi.Float, b.t_pos, j)
-                lvl = dr.gather(mi.UInt32, b.t_level, j)
-                amp = dr.gather(mi.Float, b.t_amp, j)
-                w = dr.gather(mi.Float, b.t_weight, j)
-                acc, last = list(acc), list(last)
-                for c in range(n):
-                    tau = amp * self._tau_s(b, lvl, p + pos * dirs[c])
-                    acc[c] = acc[c] + (last[c] + tau) * w
-                    last[c] = tau
-                return j + 1, tuple(acc), tuple(last), pos
-
-            _, acc, last, prev = dr.while_loop((j, tuple(acc), tuple(last), prev), cond, body,
-                                               labels=("j", "acc", "last", "prev"), label="cone")
-            return list(acc), list(last), prev
-
-        zero = mi.Float(0.0)
-        tau0 = zero
-        if t["n_near"] > 0:
-            tau0 = self._near_field(b, p, axis, t["near"], t["n_near"], max_dist, active)
-        acc, last, prev = run(start, s3, [axis], [tau0], [zero], mi.Float(0.0))
-        if s7 > s3:  # 1 -> 3: each sub-cone inherits the single cone's state
-            a3 = _SPLIT_TILT[3] * theta
-            dirs3 = [sub_dir(a3, math.radians(az)) for az in (30.0, 150.0, 270.0)]
-            acc, last, prev = run(s3, s7, dirs3, acc * 3, last * 3, prev)
-        if end > s7:  # -> 7: the centre takes the mean of the three, outer pairs inherit from one each
-            a7 = _SPLIT_TILT[7] * theta
-            dirs7 = [axis] + [sub_dir(a7, math.radians(60.0 * k)) for k in range(6)]
-            if len(acc) == 3:
-                acc = [sum(acc) / 3] + [acc[k // 2] for k in range(6)]
-                last = [sum(last) / 3] + [last[k // 2] for k in range(6)]
-            else:
-                acc, last = acc * 7, last * 7
-            acc, last, prev = run(s7, end, dirs7, acc, last, prev)
-        if len(acc) == 1:
-            return dr.exp(-acc[0])
-        if len(acc) == 3:
-            return (dr.exp(-acc[0]) + dr.exp(-acc[1]) + dr.exp(-acc[2])) / 3
-        c7 = math.cos(_SPLIT_TILT[7] * theta)
-        outer = sum(dr.exp(-a) for a in acc[1:])
-        return (dr.exp(-acc[0]) + c7 * outer) / (1 + 6 * c7)
+            def build_ao():
+                def fn(p, active):
+                    wi = dr.normalize(mi.Point3f(*map(float, eye)) - p) if eye is not None else \
+                        mi.Vector3f(*map(float, -fwd))
+                    a = self._ambient(b, p, wi, active)
+                    return [a[0], a[1], a[2]]
+                tex = cache.build("ambient", fn, 3, occupied)
+                dr.eval(tex.tensor())
+                return tex
+            self._cached("ao_cache", self._key(cache_key, None if eye is None else eye.tolist(), fwd.tolist(),
+                                               id(b.env)), build_ao)
+        return cache
 
     @staticmethod
-    def _near_field(b, p, axis, near, n_near, max_dist, active):
-        """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis."""
-        h = near / n_near
-        k = mi.UInt32(0)
-        n = dr.opaque(mi.UInt32, n_near)
-        end = dr.minimum(max_dist, near)
+    def _occupied(b, p):
+        """Cache points whose block holds any extinction: only they get cones."""
+        if b.occ is None:
+            return mi.Bool(True)
+        empty, _ = b.occ.empty_exit(mi.Ray3f(p, mi.Vector3f(1, 0, 0)), mi.Float(0.0), mi.Bool(True))
+        return ~empty
 
-        def cond(k, tau):
-            return active & (k < n) & (mi.Float(k) * h < end)
-
-        def body(k, tau):
-            s0 = mi.Float(k) * h
-            seg = dr.minimum(s0 + h, end) - s0
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = p + (s0 + 0.5 * seg) * axis
-            _, _, sig = b.medium.get_scattering_coefficients(mei, active)
-            return k + 1, tau + sig[0] * seg
-
-        _, tau = dr.while_loop((k, mi.Float(0.0)), cond, body, labels=("k", "tau"), label="near_field")
-        return tau
+    # ------------------------------------------------------------ lighting (traced into the kernel)
 
     def _env_radiance(self, b, d, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.wi = -d
         return b.env.eval(si, active)
 
-    def _inscattered(self, b, p, wi, active):
-        """Radiance scattered toward wi at p per unit albedo: sum of lobes x lights x cone transmittance."""
+    def _ambient(self, b, p, wi, active):
+        """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones."""
         S = mi.Color3f(0.0)
-        if b.env is not None and "ao" in b.tables:
-            dist = dr.minimum(self._exit_distance(b, p, wi), b.L_ao)
-            T = self._cone_transmittance(b, "ao", p, wi, dist, active)
-            S += b.lobes.cone_weight * self._env_radiance(b, wi, active) * T
-        if b.env is not None and "sphere" in b.tables:
+        L_ao = opaque(b.L_ao)
+        if "ao" in b.tables.specs:
+            dist = dr.minimum(b.box.exit_distance(p, wi), L_ao)
+            T = cone_transmittance(b.pyr, b.tables, "ao", b.medium, p, wi, dist, active)
+            S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active) * T
+        if "sphere" in b.tables.specs:
             frame = mi.Frame3f(wi)
-            k = mi.UInt32(0)
             n = dr.opaque(mi.UInt32, len(b.lobes.sphere_weights))
 
             def cond(k, S):
@@ -403,116 +339,146 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
             def body(k, S):
                 d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, b.sph_dir[c], k) for c in range(3))))
-                dist = dr.minimum(self._exit_distance(b, p, d), b.L_ao)
-                T = self._cone_transmittance(b, "sphere", p, d, dist, active)
+                dist = dr.minimum(b.box.exit_distance(p, d), L_ao)
+                T = cone_transmittance(b.pyr, b.tables, "sphere", b.medium, p, d, dist, active)
                 return k + 1, S + dr.gather(mi.Float, b.sph_w, k) * self._env_radiance(b, d, active) * T
 
-            _, S = dr.while_loop((k, S), cond, body, labels=("k", "S"), label="sphere_cones")
-        if b.suns:
+            _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
+        return S
+
+    def _inscattered(self, b, p, wi, active):
+        """Radiance scattered toward wi at p per unit albedo: lobes x lights x cone transmittance."""
+        if self.emission_absorption:
+            return mi.Color3f(1.0)
+        S = mi.Color3f(0.0)
+        if b.env is not None:
+            if b.cache is not None and "ambient" in b.cache.textures:
+                a = b.cache.lookup("ambient", p)
+                S += mi.Color3f(a[0], a[1], a[2])
+            else:
+                S += self._ambient(b, p, wi, active)
+        suns = [i for i in range(len(b.suns)) if f"sun{i}" in b.tables.specs]
+        if suns:
             ctx = mi.PhaseFunctionContext(None)
             mei = dr.zeros(mi.MediumInteraction3f)
             mei.p, mei.wi = p, wi
             mei.sh_frame = mi.Frame3f(wi)
             phase = b.medium.phase_function()
-            for i, s in enumerate(b.suns):
-                if f"sun{i}" not in b.tables:
-                    continue
-                d = mi.Vector3f(*s.to_light)
+            cached = b.cache.lookup("shadow", p) if b.cache is not None and "shadow" in b.cache.textures else None
+            L_sh = opaque(b.L_sh)
+            for k, i in enumerate(suns):
+                s = b.suns[i]
+                d = mi.Vector3f(*(opaque(c) for c in s.to_light))
                 pv = phase.eval_pdf(ctx, mei, d, active)[0]
-                lit = active & (dr.max(pv) > 0)
-                dist = dr.minimum(self._exit_distance(b, p, d), b.L_sh)
-                T = self._cone_transmittance(b, f"sun{i}", p, d, dist, lit)
-                S += dr.select(lit, mi.Color3f(s.power) * pv * T, 0.0)
+                lit = active & (dr.max(pv) > 0)  # no shadow cone where the phase function is zero
+                if cached is not None:
+                    T = cached[k]
+                else:
+                    dist = dr.minimum(b.box.exit_distance(p, d), L_sh)
+                    T = cone_transmittance(b.pyr, b.tables, f"sun{i}", b.medium, p, d, dist, lit)
+                power = mi.Color3f(*(opaque(c) for c in s.power))
+                S += dr.select(lit, power * pv * T, 0.0)
         return S
 
-    # ------------------------------------------------------------ render
+    # ------------------------------------------------------------ primary ray
+
+    def _leap(self, b, ray, t, active, h):
+        """t moved on by whole steps toward the exit of an empty block (or unchanged).
+
+        Whole steps keep the jittered phase of the march: landing on block faces would align the samples of
+        every pixel sample, which biases a coarse march."""
+        if b.occ is None:
+            return t
+        empty, t_exit = b.occ.empty_exit(ray, t, active)
+        return dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         b = self._prepare(scene)
-        if self.shading == "sampled":
-            return self._sample_scattering_point(b, sampler, ray, active)
         ray = mi.Ray3f(ray)
-        bbox = mi.BoundingBox3f(mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max))
-        hit, t0, t1 = bbox.ray_intersect(ray)
+        hit, t0, t1 = b.box.bbox().ray_intersect(ray)
         t0 = dr.maximum(t0, 0.0)
         active = mi.Bool(active) & hit & (t1 > t0)
-        h = b.step
-        thr = self.termination
-        t = t0 + sampler.next_1d(active) * h
+        if self.shading == "sampled":
+            L, T_out = self._sample_scattering_point(b, sampler, ray, t0, t1, active)
+        else:
+            L, T_out = self._march_steps(b, sampler, ray, t0, t1, active)
+        if b.env is not None and not self.hide_emitters:
+            L += dr.select(active, T_out, 1.0) * self._env_radiance(b, ray.d, mi.Bool(True))
+        return L, mi.Bool(True), []
+
+    def _march_steps(self, b, sampler, ray, t0, t1, active):
+        """The paper's march: lighting at every step, composited front to back (METHOD 1.10)."""
+        h = opaque(b.step)
+        thr = opaque(self.termination)
         wi = -ray.d
-        T = mi.Float(1.0)
-        L = mi.Color3f(0.0)
+        jitter = sampler.next_1d(active) * h
 
         def cond(t, T, L):
-            return active & (t - 0.5 * h < t1) & (T > thr)
+            return active & (t < t1) & (T > thr)
 
         def body(t, T, L):
-            seg = dr.maximum(dr.minimum(t + 0.5 * h, t1) - dr.maximum(t - 0.5 * h, t0), 0.0)
+            t = self._leap(b, ray, t, active, h)
+            seg = dr.maximum(dr.minimum(t + h, t1) - t, 0.0)
             mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = ray(t)
+            mei.p = ray(t + 0.5 * seg)
             mei.t = t
             mei.wi = wi
             sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
             st = sigma_t[0]
             albedo = sigma_s / dr.maximum(st, 1e-30)
             att = dr.exp(-st * seg)
-            lit = active & (st > 0) & (dr.max(albedo) > 0)
-            p_shade = mei.p
-            if self.shade_at == "expected":
-                # mean depth of a scattering event in a step of constant extinction, from the step's start
-                x = st * seg
-                depth = dr.select(x > 1e-3, 1 / dr.maximum(st, 1e-30) - seg * att / dr.maximum(1 - att, 1e-30),
-                                  0.5 * seg)
-                p_shade = ray(dr.maximum(t - 0.5 * h, t0) + depth)
-            S = self._inscattered(b, p_shade, wi, lit)
+            lit = active & (t < t1) & (st > 0) & (dr.max(albedo) > 0)  # no lighting work where nothing scatters
+            S = self._inscattered(b, mei.p, wi, lit)
             L = L + dr.select(lit, T * (1 - att) * albedo * S, 0.0)
-            return t + h, T * att, L
+            return t + seg, T * att, L
 
-        t, T, L = dr.while_loop((t, T, L), cond, body, labels=("t", "T", "L"), label="primary")
-        if b.env is not None and not self.hide_emitters:
-            L += dr.select(hit, T, 1.0) * self._env_radiance(b, ray.d, mi.Bool(True))
-        return L, mi.Bool(True), []
+        # the first step is shortened by the jitter so that the steps tile [t0, t1]
+        t_first = t0 + jitter
+        mei = dr.zeros(mi.MediumInteraction3f)
+        mei.p = ray(t0 + 0.5 * jitter)
+        mei.wi = wi
+        sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
+        st = sigma_t[0]
+        seg = dr.minimum(jitter, t1 - t0)
+        att = dr.exp(-st * seg)
+        lit = active & (st > 0) & (seg > 0)
+        albedo = sigma_s / dr.maximum(st, 1e-30)
+        S = self._inscattered(b, mei.p, wi, lit)
+        L = dr.select(lit, (1 - att) * albedo * S, 0.0)
+        t, T, L = dr.while_loop((t_first, att, L), cond, body, labels=("t", "T", "L"), label="primary")
+        return L, T
 
-    def _primary_march(self, b, ray, t0, t1, t_start, active, stop):
-        """March optical depth from t_start; stop where `stop(tau_before, tau_after)` holds or at t1.
+    def _optical_depth_march(self, b, ray, t0, t1, active, tau_star=None):
+        """March optical depth from t0; with tau_star, stop in the step where it is reached.
 
-        Returns (t of the last step's start, step length, tau before that step, sigma_t there, tau total).
-        """
-        h = b.step
-        tau_max = -math.log(max(self.termination, 1e-12))
+        Returns (t at the start of the last step, tau before it, its length, its sigma_t, found)."""
+        h = opaque(b.step)
+        tau_max = opaque(-math.log(max(self.termination, 1e-12)))
 
         def cond(t, tau, seg, sig, done):
             return active & ~done & (t < t1) & (tau < tau_max)
 
         def body(t, tau, seg, sig, done):
-            seg = dr.minimum(h, t1 - t)
+            t = self._leap(b, ray, t, active, h)
+            seg = dr.maximum(dr.minimum(h, t1 - t), 0.0)
             mei = dr.zeros(mi.MediumInteraction3f)
             mei.p = ray(t + 0.5 * seg)
             _, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
             sig = sigma_t[0]
             tau_next = tau + sig * seg
-            done = stop(tau, tau_next)
+            done = (tau_next >= tau_star) & (seg > 0) if tau_star is not None else mi.Bool(False)
             return dr.select(done, t, t + seg), dr.select(done, tau, tau_next), seg, sig, done
 
-        state = (mi.Float(t_start), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Bool(False))
-        t, tau, seg, sig, done = dr.while_loop(state, cond, body, labels=("t", "tau", "seg", "sig", "done"),
-                                               label="primary_tau")
-        return t, seg, tau, sig, done
+        state = (mi.Float(t0), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Bool(False))
+        return dr.while_loop(state, cond, body, labels=("t", "tau", "seg", "sig", "done"), label="primary_tau")
 
-    def _sample_scattering_point(self, b, sampler, ray, active):
-        ray = mi.Ray3f(ray)
-        bbox = mi.BoundingBox3f(mi.ScalarPoint3f(b.box_min), mi.ScalarPoint3f(b.box_max))
-        hit, t0, t1 = bbox.ray_intersect(ray)
-        t0 = dr.maximum(t0, 0.0)
-        active = mi.Bool(active) & hit & (t1 > t0)
-        # pass 1: total optical depth through the box (up to the termination depth)
-        _, _, tau_tot, _, _ = self._primary_march(b, ray, t0, t1, t0, active, lambda a, c: mi.Bool(False))
+    def _sample_scattering_point(self, b, sampler, ray, t0, t1, active):
+        """One lighting evaluation per pixel sample, at a point drawn from T(t) sigma_t(t) in the box."""
+        _, tau_tot, _, _, _ = self._optical_depth_march(b, ray, t0, t1, active)
         T_tot = dr.exp(-tau_tot)
-        # pass 2: the point where the optical depth reaches tau*, tau* ~ T(t) sigma_t(t) restricted to the box
         u = sampler.next_1d(active)
         tau_star = -dr.log(dr.maximum(1 - u * (1 - T_tot), 1e-30))
-        t, seg, tau, sig, found = self._primary_march(b, ray, t0, t1, t0, active,
-                                                      lambda a, c: c >= tau_star)
+        t, tau, seg, sig, found = self._optical_depth_march(b, ray, t0, t1, active, tau_star)
         t_s = t + dr.clip((tau_star - tau) / dr.maximum(sig, 1e-30), 0.0, seg)
         mei = dr.zeros(mi.MediumInteraction3f)
         mei.p = ray(t_s)
@@ -520,10 +486,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         albedo = sigma_s / dr.maximum(sigma_t[0], 1e-30)
         lit = active & found & (sigma_t[0] > 0) & (dr.max(albedo) > 0) & (T_tot < 1)
         S = self._inscattered(b, mei.p, -ray.d, lit)
-        L = dr.select(lit, (1 - T_tot) * albedo * S, 0.0)
-        if b.env is not None and not self.hide_emitters:
-            L += dr.select(active, T_tot, dr.select(hit, 1.0, 1.0)) * self._env_radiance(b, ray.d, mi.Bool(True))
-        return L, mi.Bool(True), []
+        return dr.select(lit, (1 - T_tot) * albedo * S, 0.0), T_tot
 
     def aov_names(self):
         return []

@@ -474,15 +474,9 @@ def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_ro
                         seed_base=seed_base)
     folder = Path(cache_root) / key if cache_root is not None else default_cache_root() / key
 
-    # Fast path, no lock and no writes: a finished entry that satisfies this request.
-    if (folder / STATE_FILE).is_file():
-        state = _load_or_discard(folder, key, spp_per_batch, seed_base)
-        if _stop_reason(state, max_spp, target_rel_noise, min_batches) is not None:
-            meta = _outputs_current(folder, state, complete=True)
-            if meta is not None:
-                mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
-                return Reference(mean.astype(np.float32), stderr.astype(np.float32), meta, folder)
-
+    hit = _cached_reference(folder, key, spp_per_batch, seed_base, max_spp, target_rel_noise, min_batches)
+    if hit is not None:
+        return hit
     folder.mkdir(parents=True, exist_ok=True)
     with _locked(folder):
         state = _load_or_discard(folder, key, spp_per_batch, seed_base)  # again: another process may have added
@@ -533,6 +527,26 @@ def _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_re
     finally:
         if bar is not None:
             bar.close()
+    return _finish(folder, state, doc, reason)
+
+
+def _cached_reference(folder: Path, key: str, spp_per_batch: int, seed_base: int, max_spp: int,
+                      target_rel_noise: float | None, min_batches: int) -> Reference | None:
+    """Fast path, no lock and no writes: the finished entry in ``folder`` if it satisfies this request."""
+    if not (folder / STATE_FILE).is_file():
+        return None
+    state = _load_or_discard(folder, key, spp_per_batch, seed_base)
+    if _stop_reason(state, max_spp, target_rel_noise, min_batches) is None:
+        return None
+    meta = _outputs_current(folder, state, complete=True)
+    if meta is None:
+        return None
+    mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
+    return Reference(mean.astype(np.float32), stderr.astype(np.float32), meta, folder)
+
+
+def _finish(folder: Path, state: _State, doc: dict, reason: str) -> Reference:
+    """The outputs of a stopped session (written unless they already describe ``state``)."""
     complete = reason != "max_time_s"
     meta = _outputs_current(folder, state, complete)
     if meta is not None:  # killed after the outputs were written, or a lock-waiting duplicate call

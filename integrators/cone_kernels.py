@@ -1,0 +1,222 @@
+"""Dr.Jit pieces of Gaussian cone tracing: the pyramid and the sample tables on the device, and the cone.
+
+Everything here is traced into the caller's kernel. Values that change with the scene or a float parameter
+live in arrays or opaque scalars, so changing them does not recompile (``dr.opaque``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .cone_table import build_cone_table
+
+SPLIT_TILT = {3: 1.0 - 1.0 / 2.1547, 7: 1.0 - 1.0 / 3.01}  # sub-cone tilt / theta (METHOD 1.7)
+AZIMUTHS_DEG = {3: (30.0, 150.0, 270.0), 7: (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)}
+TAU_OPAQUE = 12.0  # a cone whose every sub-cone has gathered this optical depth (T < 1e-5) stops
+
+
+def opaque(v: float) -> mi.Float:
+    return dr.opaque(mi.Float, float(v))
+
+
+class Box:
+    """The medium's axis-aligned box, as opaque device scalars."""
+
+    def __init__(self, box_min, box_max):
+        self.min_xyz, self.max_xyz = tuple(map(float, box_min)), tuple(map(float, box_max))
+        self.lo = mi.Point3f(*(opaque(v) for v in self.min_xyz))
+        self.hi = mi.Point3f(*(opaque(v) for v in self.max_xyz))
+
+    def bbox(self) -> mi.BoundingBox3f:
+        return mi.BoundingBox3f(self.lo, self.hi)
+
+    def exit_distance(self, p, d):
+        _, _, t1 = self.bbox().ray_intersect(mi.Ray3f(p, d))
+        return dr.maximum(t1, 0.0)
+
+
+class DevicePyramid:
+    """All levels of a :class:`~.pyramid.Pyramid` in one flat array, with per-level metadata for gathers."""
+
+    def __init__(self, pyr, box: Box):
+        flat, offsets, dims = pyr.flat()
+        dims = np.asarray(dims, np.int64).reshape(-1, 3)
+        vox = np.asarray(pyr.voxel_size_xyz, np.float64).reshape(-1, 3)
+        sig = np.asarray(pyr.sigma, np.float64)
+        self.box = box
+        self.sigma0 = float(pyr.sigma0)
+        self.n_levels = len(sig)
+        self.data = mi.Float(np.asarray(flat, np.float32))
+        self.off = mi.UInt32(np.asarray(offsets, np.uint32))
+        self.n = [mi.UInt32(dims[:, k].astype(np.uint32)) for k in range(3)]
+        self.inv_vox = [mi.Float((1.0 / vox[:, k]).astype(np.float32)) for k in range(3)]
+        self.inv2sig2 = mi.Float((0.5 / sig ** 2).astype(np.float32))
+        self.nbytes = int(flat.nbytes)
+
+    def lookup(self, level, p):
+        """tau_s of `level` (UInt32) at world points p: trilinear, clamp-to-edge, Gaussian decay outside."""
+        q = dr.clip(p, self.box.lo, self.box.hi)
+        fall = dr.exp(-dr.squared_norm(p - q) * dr.gather(mi.Float, self.inv2sig2, level))
+        off = dr.gather(mi.UInt32, self.off, level)
+        n = [dr.gather(mi.UInt32, self.n[k], level) for k in range(3)]
+        i0, i1, f = [], [], []
+        for k in range(3):
+            u = (q[k] - self.box.lo[k]) * dr.gather(mi.Float, self.inv_vox[k], level) - 0.5
+            u = dr.clip(u, 0.0, mi.Float(n[k] - 1))
+            fl = dr.floor(u)
+            a = mi.UInt32(fl)
+            i0.append(a)
+            i1.append(dr.minimum(a + 1, n[k] - 1))
+            f.append(u - fl)
+        nx, nxy = n[0], n[0] * n[1]
+        acc = mi.Float(0.0)
+        for cz, wz in ((i0[2], 1 - f[2]), (i1[2], f[2])):
+            for cy, wy in ((i0[1], 1 - f[1]), (i1[1], f[1])):
+                base = off + cy * nx + cz * nxy
+                v0 = dr.gather(mi.Float, self.data, base + i0[0])
+                v1 = dr.gather(mi.Float, self.data, base + i1[0])
+                acc += wz * wy * dr.lerp(v0, v1, f[0])
+        return acc * fall
+
+
+@dataclass
+class TableSpec:
+    """One cone's sample table inside the concatenated device table."""
+
+    half_angle_deg: float
+    split: int
+    length: float
+    start: int
+    s3: int  # first row with 3 sub-cones
+    s7: int  # first row with 7 sub-cones
+    end: int
+    near: float = 0.0  # unfiltered near field [0, near] (world units)
+    n_near: int = 0
+    n_samples: int = 0
+
+
+@dataclass
+class DeviceTables:
+    """Sample tables of several cones, concatenated (METHOD 1.6), uploaded once per set of parameters."""
+
+    specs: dict = field(default_factory=dict)
+    rows: dict = field(default_factory=lambda: {k: [] for k in ("pos", "level", "amp", "weight")})
+
+    def add(self, name, half_angle, split, length, sigma0, n_levels, initial_step, near_field, amplitude,
+            analytic_first, near_step):
+        near = 0.0
+        if near_field > 0:
+            # until the radius reaches near_field sigma_0, and at least 3 sigma_0 out, so that the first
+            # Gaussian sample does not reach back over the apex
+            near = min(max(near_field / math.tan(math.radians(half_angle)), 3.0) * sigma0, length)
+        t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near))
+        level = np.minimum(np.asarray(t.level, np.int64), n_levels - 1)
+        amp = np.asarray(t.amplitude, float) if amplitude == "paper" else np.ones(len(level))
+        weight = np.asarray(t.weight, float).copy()
+        if not analytic_first:
+            weight[0] = 0.0  # the near field (or nothing) covers [0, first sample]
+        start = len(self.rows["pos"])
+        for k, v in (("pos", t.position), ("level", level), ("amp", amp), ("weight", weight)):
+            self.rows[k].extend(np.asarray(v).tolist())
+        n_cones = np.asarray(t.n_cones)
+        s3 = start + int(np.sum(n_cones == 1))
+        s7 = s3 + int(np.sum(n_cones == 3))
+        n_near = int(math.ceil(near / near_step)) if near > 0 else 0
+        self.specs[name] = TableSpec(half_angle, split, length, start, s3, s7, start + len(n_cones), near, n_near,
+                                     len(n_cones))
+
+    def upload(self):
+        r = self.rows
+        self.pos = mi.Float(np.asarray(r["pos"] or [0.0], np.float32))
+        self.level = mi.UInt32(np.asarray(r["level"] or [0], np.uint32))
+        self.amp = mi.Float(np.asarray(r["amp"] or [0.0], np.float32))
+        self.weight = mi.Float(np.asarray(r["weight"] or [0.0], np.float32))
+        return self
+
+
+def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active):
+    """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis."""
+    h = opaque(spec.near / spec.n_near)
+    n = dr.opaque(mi.UInt32, spec.n_near)
+    end = dr.minimum(max_dist, opaque(spec.near))
+
+    def cond(k, tau):
+        return active & (k < n) & (mi.Float(k) * h < end)
+
+    def body(k, tau):
+        s0 = mi.Float(k) * h
+        seg = dr.minimum(s0 + h, end) - s0
+        mei = dr.zeros(mi.MediumInteraction3f)
+        mei.p = p + (s0 + 0.5 * seg) * axis
+        _, _, sig = medium.get_scattering_coefficients(mei, active)
+        return k + 1, tau + sig[0] * seg
+
+    _, tau = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), cond, body, labels=("k", "tau"), label="near_field")
+    return tau
+
+
+def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active):
+    """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
+    transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one."""
+    t = tables.specs[name]
+    theta = math.radians(t.half_angle_deg)
+    frame = mi.Frame3f(axis)
+
+    def sub_dirs(n):
+        tilt = SPLIT_TILT[n] * theta
+        st, ct = opaque(math.sin(tilt)), opaque(math.cos(tilt))
+        dirs = [frame.to_world(mi.Vector3f(st * math.cos(math.radians(a)), st * math.sin(math.radians(a)), ct))
+                for a in AZIMUTHS_DEG[n]]
+        return dirs if n == 3 else [axis] + dirs
+
+    def run(j0, j1, dirs, acc, last, prev):
+        j_end = dr.opaque(mi.UInt32, j1)
+        n = len(dirs)
+
+        def cond(j, acc, last, prev):
+            alive = acc[0] < TAU_OPAQUE
+            for a in acc[1:]:
+                alive |= a < TAU_OPAQUE
+            return active & (j < j_end) & (prev < max_dist) & alive
+
+        def body(j, acc, last, prev):
+            pos = dr.gather(mi.Float, tables.pos, j)
+            lvl = dr.gather(mi.UInt32, tables.level, j)
+            amp = dr.gather(mi.Float, tables.amp, j)
+            w = dr.gather(mi.Float, tables.weight, j)
+            acc, last = list(acc), list(last)
+            for c in range(n):
+                tau = amp * pyr.lookup(lvl, p + pos * dirs[c])
+                acc[c] = acc[c] + (last[c] + tau) * w
+                last[c] = tau
+            return j + 1, tuple(acc), tuple(last), pos
+
+        state = (mi.UInt32(dr.opaque(mi.UInt32, j0)), tuple(acc), tuple(last), prev)
+        _, acc, last, prev = dr.while_loop(state, cond, body, labels=("j", "acc", "last", "prev"), label="cone")
+        return list(acc), list(last), prev
+
+    zero = mi.Float(0.0)
+    tau0 = near_field_depth(medium, p, axis, t, max_dist, active) if t.n_near > 0 else zero
+    acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
+    if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
+        acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)
+    if t.end > t.s7:  # -> 7: the centre takes the mean of the three, outer pairs inherit from one each
+        if len(acc) == 3:
+            acc = [sum(acc) / 3] + [acc[k // 2] for k in range(6)]
+            last = [sum(last) / 3] + [last[k // 2] for k in range(6)]
+        else:
+            acc, last = acc * 7, last * 7
+        acc, last, prev = run(t.s7, t.end, sub_dirs(7), acc, last, prev)
+    if len(acc) == 1:
+        return dr.exp(-acc[0])
+    if len(acc) == 3:
+        return (dr.exp(-acc[0]) + dr.exp(-acc[1]) + dr.exp(-acc[2])) / 3
+    c7 = opaque(math.cos(SPLIT_TILT[7] * theta))
+    outer = dr.exp(-acc[1])
+    for a in acc[2:]:
+        outer += dr.exp(-a)
+    return (dr.exp(-acc[0]) + c7 * outer) / (1 + 6 * c7)

@@ -1,0 +1,45 @@
+"""Empty-space leaping: a coarse grid of block maxima of the extinction, and the exit of an empty block."""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from scipy import ndimage
+
+from .cone_kernels import Box, opaque
+
+
+def block_max(sigma_t: np.ndarray, block: int) -> np.ndarray:
+    """Max of sigma_t (z, y, x) over blocks of block^3 voxels, dilated by one voxel first: the trilinear
+    lookups of a block reach half a voxel beyond it."""
+    a = ndimage.maximum_filter(sigma_t, size=3, mode="nearest")
+    pad = [(0, (-n) % block) for n in a.shape]
+    a = np.pad(a, pad, mode="edge")
+    z, y, x = (n // block for n in a.shape)
+    return a.reshape(z, block, y, block, x, block).max(axis=(1, 3, 5))
+
+
+class Occupancy:
+    """Block maxima over the medium's box; ``empty_exit`` says whether a ray is in an empty block, and where
+    it leaves it."""
+
+    def __init__(self, sigma_t: np.ndarray, box: Box, block: int = 8):
+        self.box = box
+        z, y, x = sigma_t.shape
+        bm = block_max(sigma_t, block)
+        self.nb = (bm.shape[2], bm.shape[1], bm.shape[0])
+        world = np.subtract(box.max_xyz, box.min_xyz)
+        self.cell = tuple(float(w) * block / n for w, n in zip(world, (x, y, z)))
+        self.empty_fraction = float(np.mean(bm <= 0))
+        self.data = mi.Float(bm.astype(np.float32).ravel())
+        self.cell_dev = mi.Vector3f(*(opaque(c) for c in self.cell))
+
+    def empty_exit(self, ray, t, active):
+        p = ray(t)
+        u = (p - self.box.lo) / self.cell_dev
+        idx = [dr.clip(mi.Int32(dr.floor(u[k])), 0, self.nb[k] - 1) for k in range(3)]
+        flat = mi.UInt32(idx[0] + self.nb[0] * (idx[1] + self.nb[1] * idx[2]))
+        empty = dr.gather(mi.Float, self.data, flat, active) <= 0
+        lo = self.box.lo + mi.Vector3f(mi.Float(idx[0]), mi.Float(idx[1]), mi.Float(idx[2])) * self.cell_dev
+        _, _, t_exit = mi.BoundingBox3f(lo, lo + self.cell_dev).ray_intersect(ray)
+        return active & empty, dr.maximum(t_exit, t)
