@@ -258,6 +258,10 @@ class SATIntegrator(GaussianConeIntegrator):
         p = self.PLUGIN
         self.shells = param_int(props, p, "shells", 15, lo=1, hi=256)
         self.shell_step = param_float(props, p, "shell_step", 1.0, lo=0.0, hi=1e3, lo_open=True)
+        self.ao_weighting = props.get("ao_weighting", "chord")
+        if self.ao_weighting not in ("chord", "reimpl"):
+            raise ValueError(f"{p}: ao_weighting={self.ao_weighting!r}; accepted: 'chord' (normalised, exact for "
+                             "homogeneous media) or 'reimpl' (the authors' re-implementation)")
         self.shadow_step = param_float(props, p, "shadow_step", 2.0, lo=0.0, hi=1e3, lo_open=True)
         self.shadow_initial_step = param_float(props, p, "shadow_initial_step", 0.0, lo=0.0, hi=1e4)
         self.shadow_distance = param_float(props, p, "shadow_distance", -1.0)
@@ -322,6 +326,8 @@ class SATIntegrator(GaussianConeIntegrator):
         p64 = [mi.Float64(p[k]) for k in range(3)]
         dr_ = dr.opaque(mi.Float64, self.shell_step * b.voxel)
         n = dr.opaque(mi.UInt32, self.shells)
+        step_vox = dr.opaque(mi.Float64, self.shell_step)
+        inv_vox2 = dr.opaque(mi.Float64, 1.0 / b.voxel ** 2)
 
         def cond(i, inner, tau):
             return active & (i < n)
@@ -329,13 +335,18 @@ class SATIntegrator(GaussianConeIntegrator):
         def body(i, inner, tau):
             r = mi.Float64(i + 1) * dr_
             cube = b.sat.box_integral([c - r for c in p64], [c + r for c in p64])
-            r0 = r - dr_
-            shell_volume = 8.0 * (r * r * r - r0 * r0 * r0)
-            tau = tau + (cube - inner) / shell_volume * (CUBE_MEAN_CHORD * dr_)
-            return i + 1, cube, tau
+            if self.ao_weighting == "chord":
+                r0 = r - dr_
+                w = (CUBE_MEAN_CHORD * dr_) / (8.0 * (r * r * r - r0 * r0 * r0))
+            else:  # the re-implementation: voxel sums / r_i^2 (r in shell steps), all / r_n^2 at the end
+                ri = mi.Float64(i + 1) * step_vox
+                w = inv_vox2 / (ri * ri)
+            return i + 1, cube, tau + (cube - inner) * w
 
         _, _, tau = dr.while_loop((mi.UInt32(0), mi.Float64(0.0), mi.Float64(0.0)), cond, body,
                                   labels=("i", "inner", "tau"), label="sat_shells")
+        if self.ao_weighting == "reimpl":
+            tau = tau * dr.opaque(mi.Float64, 1.0 / (self.shells * self.shell_step) ** 2)
         return mi.Float(tau)
 
     def _shadow_optical_depth(self, b, g, p, max_dist, active):
