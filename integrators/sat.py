@@ -372,8 +372,12 @@ class SATIntegrator(GaussianConeIntegrator):
                 lo[k], hi[k] = p64[k] - a1, p64[k] - a
             am = 0.5 * (a + a1)
             for j, (t_lo, t_hi, sp) in cross.items():
-                mid = p64[j] + am * 0.5 * (t_lo + t_hi)
-                half = 0.5 * dr.maximum(am * (t_hi - t_lo), sp)  # at least one voxel across
+                if getattr(self, "_sweep", False):
+                    l_, h_ = p64[j] + dr.minimum(a * t_lo, a1 * t_lo), p64[j] + dr.maximum(a * t_hi, a1 * t_hi)
+                    mid, half = 0.5 * (l_ + h_), dr.maximum(0.5 * (h_ - l_), 0.5 * sp * getattr(self, "_minw", 1.0))
+                else:
+                    mid = p64[j] + am * 0.5 * (t_lo + t_hi)
+                    half = 0.5 * dr.maximum(am * (t_hi - t_lo), sp * getattr(self, "_minw", 1.0))  # at least one voxel across
                 lo[j], hi[j] = mid - half, mid + half
             vol = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])
             mean = b.sat.box_integral(lo, hi) / vol

@@ -297,11 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_main)
 
-    try:
-        from .reference.evaluate import add_parser as add_eval
-        add_eval(sub)
-    except ImportError:
-        pass
+    from .orbit import add_parser as add_orbit
+    from .reference.bench import add_parser as add_bench
+    from .reference.evaluate import add_parser as add_eval
+
+    add_eval(sub)
+    add_bench(sub)
+    add_orbit(sub)
     return p
 
 

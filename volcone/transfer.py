@@ -188,8 +188,14 @@ class TransferFunction:
         x = np.asarray(data)
         if x.ndim != 3:
             raise ValueError(f"TransferFunction.apply: expected a volume of shape (z, y, x), got {x.shape}")
-        if np.issubdtype(x.dtype, np.inexact) and np.isnan(x).any():
-            raise ValueError("TransferFunction.apply: the volume holds NaN values; a transfer function needs "
-                             "finite scalars (see volcone.volumes.check_finite)")
+        if not (np.issubdtype(x.dtype, np.integer) or np.issubdtype(x.dtype, np.floating) or x.dtype == np.bool_):
+            raise ValueError(f"TransferFunction.apply: volume values of dtype {x.dtype} are not accepted; "
+                             "accepted: real scalars (integers, floats, bool)")
+        from .volumes import check_finite
+
+        # NaN would interpolate to NaN extinction and Inf silently to the last control point: refuse both
+        source = getattr(volume_or_array, "source", "") or getattr(volume_or_array, "name", "")
+        check_finite(x, f"TransferFunction.apply({source})" if source else "TransferFunction.apply",
+                     allow_negative=True)
         x = x.astype(np.float64, copy=False)  # converted once, shared by the four interpolations
         return self.sigma_t(x), self.albedo(x)

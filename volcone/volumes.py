@@ -163,7 +163,9 @@ def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
     - ``.vol`` (Mitsuba grid, float32, one channel): spacing = bbox extent / dims.
 
     For the self-describing formats, ``dims`` and ``dtype`` are optional checks against the file, and
-    ``spacing``, when given, overrides the file's.
+    ``spacing``, when given, overrides the file's. Every format must hold real numbers (integer, float or
+    bool voxels); NaN and infinite values are refused with the file and the first bad voxel (negative
+    values are raw units, e.g. Hounsfield, and are kept).
     """
     path = Path(path)
     ext = _extension(path)
@@ -190,6 +192,11 @@ def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
                                  f"dims={want} was expected")
         if dtype is not None and (not _is_dtype(dtype) or np.dtype(dtype) != data.dtype):
             raise ValueError(f"{path}: the file's dtype is {data.dtype}, dtype={dtype!r} was expected")
+    if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)
+            or data.dtype == np.bool_):
+        raise ValueError(f"{path}: voxels of dtype {data.dtype} are not accepted; accepted: real scalars "
+                         "(unsigned or signed integers, floats, bool)")
+    check_finite(data, str(path), allow_negative=True)
     return Volume(data=data, spacing_xyz=spacing if spacing is not None else file_spacing,
                   name=path.name[: -len(ext)], source=str(path))
 
@@ -243,7 +250,12 @@ def _read_nrrd(path: Path) -> tuple[np.ndarray, tuple[float, float, float]]:
 
     # index_order='C' returns the array as (slowest, ..., fastest) = (z, y, x); the header lists axes
     # fastest first (x, y, z).
-    data, header = nrrd.read(str(path), index_order="C")
+    try:
+        data, header = nrrd.read(str(path), index_order="C")
+    except Exception as e:  # pynrrd raises NRRDError, ValueError, OSError, zlib errors ...
+        raise ValueError(f"{path}: not a readable NRRD file ({type(e).__name__}: {e}); accepted: a NRRD "
+                         "header with 'sizes', 'type', 'dimension' 3 (or 4 with a size-1 first axis) and "
+                         "its data") from None
     if data.ndim == 4 and data.shape[-1] == 1:  # a size-1 fastest (channel) axis
         data = data[..., 0]
         axis_offset = 1
@@ -266,7 +278,13 @@ def _read_nrrd(path: Path) -> tuple[np.ndarray, tuple[float, float, float]]:
 
 
 def _read_npy(path: Path) -> np.ndarray:
-    data = np.load(path, allow_pickle=False)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as e:  # truncated or foreign files: ValueError, EOFError, OSError, UnpicklingError
+        raise ValueError(f"{path}: not a readable .npy array ({type(e).__name__}: {e}); accepted: a .npy "
+                         "file of a numeric array (no pickled objects) of shape (z, y, x) or (z, y, x, 1)") from None
+    if not isinstance(data, np.ndarray):  # np.load returns an NpzFile for zip archives
+        raise ValueError(f"{path}: holds a .npz archive, not one array; accepted: a single .npy array")
     if data.ndim == 4 and data.shape[-1] == 1:
         data = data[..., 0]
     if data.ndim != 3:
@@ -356,18 +374,20 @@ def read_vol(path: str | os.PathLike) -> tuple[np.ndarray, tuple[float, float, f
 # Checks and values
 # --------------------------------------------------------------------------------------------------
 
-def check_finite(array, source: str) -> None:
+def check_finite(array, source: str, allow_negative: bool = False) -> None:
     """Raise ValueError if ``array`` (shape (z, y, x) or (z, y, x, c)) has a NaN, an Inf or a negative value.
 
     The message names ``source`` and the first bad voxel in memory order (x fastest), as an (x, y, z)
-    index, with its value.
+    index, with its value. ``allow_negative``: only NaN and infinite values are bad (raw scalars).
     """
     a = np.asarray(array)
     if a.ndim not in (3, 4):
         raise ValueError(f"{source}: expected an array of shape (z, y, x) or (z, y, x, c), got {a.shape}")
     if np.issubdtype(a.dtype, np.unsignedinteger) or a.dtype == np.bool_:
         return
-    bad = a < 0
+    if allow_negative and not np.issubdtype(a.dtype, np.inexact):
+        return
+    bad = np.zeros(a.shape, bool) if allow_negative else a < 0
     if np.issubdtype(a.dtype, np.inexact):
         bad |= ~np.isfinite(a)
     if not bad.any():
@@ -377,8 +397,10 @@ def check_finite(array, source: str) -> None:
     value = a[idx]
     what = "negative" if np.isfinite(value) else ("NaN" if np.isnan(value) else "infinite")
     where = f"(x, y, z) = ({idx[2]}, {idx[1]}, {idx[0]})" + (f", channel {idx[3]}" if a.ndim == 4 else "")
-    raise ValueError(f"{source}: {int(bad.sum())} voxel(s) are NaN, infinite or negative (values must be "
-                     f"finite and >= 0); the first, at {where}, is {what}: {value!r}")
+    rule = ("NaN or infinite (values must be finite)" if allow_negative
+            else "NaN, infinite or negative (values must be finite and >= 0)")
+    raise ValueError(f"{source}: {int(bad.sum())} voxel(s) are {rule}; the first, at {where}, is {what}: "
+                     f"{value!r}")
 
 
 def value_range(volume: Volume) -> tuple[float, float]:
