@@ -138,28 +138,35 @@ class DeviceTables:
         return self
 
 
-def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active):
-    """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis."""
+def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None):
+    """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
+
+    Midpoint steps of at most spec.near / spec.n_near; with `kappa`, also of at most kappa / sigma_t, so
+    that the thin dense layer around the apex (where the light scattered) is resolved."""
     h = opaque(spec.near / spec.n_near)
-    n = dr.opaque(mi.UInt32, spec.n_near)
     end = dr.minimum(max_dist, opaque(spec.near))
+    h_min = 1e-3 * h
 
-    def cond(k, tau):
-        return active & (k < n) & (mi.Float(k) * h < end)
-
-    def body(k, tau):
-        s0 = mi.Float(k) * h
-        seg = dr.minimum(s0 + h, end) - s0
+    def sig(s):
         mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = p + (s0 + 0.5 * seg) * axis
-        _, _, sig = medium.get_scattering_coefficients(mei, active)
-        return k + 1, tau + sig[0] * seg
+        mei.p = p + s * axis
+        return medium.get_scattering_coefficients(mei, active)[2][0]
 
-    _, tau = dr.while_loop((mi.UInt32(0), mi.Float(0.0)), cond, body, labels=("k", "tau"), label="near_field")
+    def cond(s, tau):
+        return active & (s < end)
+
+    def body(s, tau):
+        seg = dr.minimum(h, end - s)
+        if kappa is not None:
+            seg = dr.maximum(dr.minimum(seg, kappa / dr.maximum(sig(s), 1e-30)), dr.minimum(h_min, end - s))
+        return s + seg, tau + sig(s + 0.5 * seg) * seg
+
+    _, tau = dr.while_loop((mi.Float(0.0), mi.Float(0.0)), cond, body, labels=("s", "tau"), label="near_field")
     return tau
 
 
-def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active):
+def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
+                       kappa=None, split_near=False):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one."""
     t = tables.specs[name]
@@ -200,7 +207,16 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         return list(acc), list(last), prev
 
     zero = mi.Float(0.0)
-    tau0 = near_field_depth(medium, p, axis, t, max_dist, active) if t.n_near > 0 else zero
+    if split_near and t.n_near > 0 and t.split > 1:
+        # a wide cone's near field is not its axis alone: march each sub-cone's axis, and trace the whole
+        # table in the final split state, each sub-cone from its own near-field depth
+        dirs = sub_dirs(t.split)
+        L = opaque(t.length)
+        acc = [near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), L), active, kappa)
+               for d in dirs]
+        acc, last, prev = run(t.start, t.end, dirs, acc, [zero] * len(dirs), mi.Float(0.0))
+        return _average(acc, theta)
+    tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa) if t.n_near > 0 else zero
     acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
     if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
         acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)
@@ -211,6 +227,11 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         else:
             acc, last = acc * 7, last * 7
         acc, last, prev = run(t.s7, t.end, sub_dirs(7), acc, last, prev)
+    return _average(acc, theta)
+
+
+def _average(acc, theta):
+    """Transmittance of the (split) cone from the sub-cones' optical depths (METHOD 1.7 weights)."""
     if len(acc) == 1:
         return dr.exp(-acc[0])
     if len(acc) == 3:

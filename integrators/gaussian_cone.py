@@ -20,17 +20,22 @@ PRESETS = {
     # 3 sigma_0 before the first sample (nothing sampled there), lighting at every primary step, no
     # darkness knob (user weight 1).
     "paper": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=0.0,
-                  analytic_first=True, termination=0.01, shading="steps"),
-    # The paper, plus an unfiltered march of the medium's own extinction from the apex until the cone's
-    # radius reaches 2 sigma_0 (at least 3 sigma_0 out): the self-occlusion that the gap drops, without the
-    # over-wide sigma_0 blur near the apex. Measured against volpath it cuts the paper's error 2-5x.
+                  analytic_first=True, termination=0.01, shading="steps", max_step_depth=math.inf,
+                  split_near_field=False),
+    # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
+    # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
+    # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
+    # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
+    # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
     "improved": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=2.0,
-                     analytic_first=False, termination=0.01, shading="steps"),
+                     analytic_first=False, termination=0.01, shading="steps", max_step_depth=0.5,
+                     split_near_field=True),
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
     "accurate": dict(pyramid_mode="extinction", initial_step=0.0, amplitude="unit", near_field=2.0,
-                     analytic_first=False, termination=1e-3, shading="sampled"),
+                     analytic_first=False, termination=1e-3, shading="sampled", max_step_depth=0.5,
+                     split_near_field=True),
 }
 
 
@@ -81,11 +86,27 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - |float|
        - March the unfiltered extinction from the apex until the cone radius reaches this many sigma_0,
          then continue with the Gaussian samples; 0 disables it (paper). (Default: preset's)
+     * - max_step_depth
+       - |float|
+       - Shorten a primary step so that its optical depth stays below this, and shade it at the expected
+         scattering depth inside it; ``inf``: fixed steps shaded at their middle (the paper). (Default: preset's)
+     * - split_near_field
+       - |bool|
+       - For a split cone, march the near field along each sub-cone's axis and trace the table in the final
+         split state, instead of along the cone's axis. (Default: preset's)
      * - shading
        - |string|
        - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
          ``sampled``: march the primary ray for its transmittance only, then evaluate the cones once per
          pixel sample at a scattering point drawn from T(t) sigma_t(t), weighted by 1 - T. (Default: preset's)
+     * - pyramid_mode
+       - |string|
+       - ``opacity`` (the paper: filter 1 - exp(-tau), then -ln(1 - .)) or ``extinction`` (filter tau
+         itself). (Default: preset's)
+     * - amplitude
+       - |string|
+       - Per-sample factor: ``paper`` (2 (p_r sigma / r)^2) or ``unit`` (exact for homogeneous media).
+         (Default: preset's)
      * - light_cache
        - |int|
        - Object space (METHOD 1.11): evaluate the cones at the voxel centres of a grid with this many voxels
@@ -148,14 +169,22 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         self.empty_space_block = self._int(props, "empty_space_block", 8)
         if self.empty_space_block < 0 or self.empty_space_block > 256:
             raise ValueError(f"gaussian_cone: empty_space_block={self.empty_space_block}; accepted: 0..256")
+        self.max_step_depth = self._float(props, "max_step_depth", pre["max_step_depth"], lo=1e-3)
+        self.split_near_field = bool(props.get("split_near_field", pre["split_near_field"]))
         self.shading = props.get("shading", pre["shading"])
         if self.shading not in ("steps", "sampled"):
             raise ValueError(f"gaussian_cone: shading={self.shading!r}; accepted: 'steps' (light every primary "
                              "step, the paper) or 'sampled' (one scattering point per pixel sample)")
         self.emission_absorption = bool(props.get("emission_absorption", False))
         self.hide_emitters = bool(props.get("hide_emitters", False))
-        self.pyramid_mode = pre["pyramid_mode"]
-        self.amplitude = pre["amplitude"]
+        self.pyramid_mode = props.get("pyramid_mode", pre["pyramid_mode"])
+        if self.pyramid_mode not in ("opacity", "extinction"):
+            raise ValueError(f"gaussian_cone: pyramid_mode={self.pyramid_mode!r}; accepted: 'opacity' (the paper: "
+                             "filter 1 - exp(-tau), then -ln(1 - .)) or 'extinction' (filter tau itself)")
+        self.amplitude = props.get("amplitude", pre["amplitude"])
+        if self.amplitude not in ("paper", "unit"):
+            raise ValueError(f"gaussian_cone: amplitude={self.amplitude!r}; accepted: 'paper' (2 (p_r sigma / r)^2, "
+                             "the isolated-Gaussian normalization) or 'unit' (exact for homogeneous media)")
         self.analytic_first = pre["analytic_first"]
         self._caches = {}
         # how often each precomputation ran: the tests check that unchanged inputs reuse them
@@ -282,7 +311,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         if suns:
             def build_shadow():
                 def fn(p, active):
-                    return [cone_transmittance(b.pyr, b.tables, f"sun{i}", b.medium, p,
+                    return [self._cone(b, f"sun{i}", b.medium, p,
                                                mi.Vector3f(*b.suns[i].to_light),
                                                dr.minimum(b.box.exit_distance(p, mi.Vector3f(*b.suns[i].to_light)),
                                                           opaque(b.L_sh)), active) for i in suns]
@@ -317,6 +346,11 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     # ------------------------------------------------------------ lighting (traced into the kernel)
 
+    def _cone(self, b, name, medium, p, axis, max_dist, active):
+        kappa = opaque(self.max_step_depth) if math.isfinite(self.max_step_depth) else None
+        return cone_transmittance(b.pyr, b.tables, name, medium, p, axis, max_dist, active, kappa,
+                                  self.split_near_field)
+
     def _env_radiance(self, b, d, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.wi = -d
@@ -328,7 +362,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         L_ao = opaque(b.L_ao)
         if "ao" in b.tables.specs:
             dist = dr.minimum(b.box.exit_distance(p, wi), L_ao)
-            T = cone_transmittance(b.pyr, b.tables, "ao", b.medium, p, wi, dist, active)
+            T = self._cone(b, "ao", b.medium, p, wi, dist, active)
             S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active) * T
         if "sphere" in b.tables.specs:
             frame = mi.Frame3f(wi)
@@ -340,7 +374,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             def body(k, S):
                 d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, b.sph_dir[c], k) for c in range(3))))
                 dist = dr.minimum(b.box.exit_distance(p, d), L_ao)
-                T = cone_transmittance(b.pyr, b.tables, "sphere", b.medium, p, d, dist, active)
+                T = self._cone(b, "sphere", b.medium, p, d, dist, active)
                 return k + 1, S + dr.gather(mi.Float, b.sph_w, k) * self._env_radiance(b, d, active) * T
 
             _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
@@ -375,7 +409,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                     T = cached[k]
                 else:
                     dist = dr.minimum(b.box.exit_distance(p, d), L_sh)
-                    T = cone_transmittance(b.pyr, b.tables, f"sun{i}", b.medium, p, d, dist, lit)
+                    T = self._cone(b, f"sun{i}", b.medium, p, d, dist, lit)
                 power = mi.Color3f(*(opaque(c) for c in s.power))
                 S += dr.select(lit, power * pv * T, 0.0)
         return S
@@ -407,45 +441,62 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         return L, mi.Bool(True), []
 
     def _march_steps(self, b, sampler, ray, t0, t1, active):
-        """The paper's march: lighting at every step, composited front to back (METHOD 1.10)."""
+        """The paper's march: lighting at every step, composited front to back (METHOD 1.10).
+
+        Steps of `step_size` voxels from a jittered start tile [t0, t1]. With ``max_step_depth`` a step is
+        shortened so that its optical depth stays below that value, and its shading point is the expected
+        depth of a scattering event inside it: a dense surface is thinner than a voxel, and lighting
+        evaluated at the middle of an opaque step is lighting from inside the material (the AO cone toward
+        the eye then runs back through the very layer in which the light scattered)."""
         h = opaque(b.step)
         thr = opaque(self.termination)
+        adaptive = math.isfinite(self.max_step_depth)
+        kappa = opaque(self.max_step_depth if adaptive else 1.0)
+        h_min = opaque(1e-3 * b.step)
         wi = -ray.d
-        jitter = sampler.next_1d(active) * h
 
-        def cond(t, T, L):
+        def sigma(t, act):
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = ray(t)
+            mei.wi = wi
+            sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, act)
+            return sigma_s, sigma_t[0]
+
+        def cond(t, t_grid, T, L):
             return active & (t < t1) & (T > thr)
 
-        def body(t, T, L):
-            t = self._leap(b, ray, t, active, h)
-            seg = dr.maximum(dr.minimum(t + h, t1) - t, 0.0)
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = ray(t + 0.5 * seg)
-            mei.t = t
-            mei.wi = wi
-            sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
-            st = sigma_t[0]
+        def body(t, t_grid, T, L):
+            t_leap = self._leap(b, ray, t, active, h)
+            t_grid = dr.select(t_leap > t, t_leap + h, t_grid)
+            t = t_leap
+            end = dr.minimum(t_grid, t1)
+            seg = end - t
+            if adaptive:
+                _, s0 = sigma(t, active)
+                seg = dr.minimum(seg, kappa / dr.maximum(s0, 1e-30))
+                _, s1 = sigma(t + 0.5 * seg, active)
+                seg = dr.minimum(seg, kappa / dr.maximum(s1, 1e-30))
+            seg = dr.maximum(seg, dr.minimum(h_min, end - t))
+            sigma_s, st = sigma(t + 0.5 * seg, active)
             albedo = sigma_s / dr.maximum(st, 1e-30)
             att = dr.exp(-st * seg)
-            lit = active & (t < t1) & (st > 0) & (dr.max(albedo) > 0)  # no lighting work where nothing scatters
-            S = self._inscattered(b, mei.p, wi, lit)
+            lit = active & (seg > 0) & (st > 0) & (dr.max(albedo) > 0)  # no lighting where nothing scatters
+            if adaptive:
+                x = st * seg
+                depth = dr.select(x > 1e-3, 1 / dr.maximum(st, 1e-30) - seg * att / dr.maximum(1 - att, 1e-30),
+                                  0.5 * seg)
+            else:
+                depth = 0.5 * seg
+            S = self._inscattered(b, ray(t + depth), wi, lit)
             L = L + dr.select(lit, T * (1 - att) * albedo * S, 0.0)
-            return t + seg, T * att, L
+            t_next = t + seg
+            t_grid = dr.select(t_next >= t_grid, t_grid + h, t_grid)
+            return t_next, t_grid, T * att, L
 
-        # the first step is shortened by the jitter so that the steps tile [t0, t1]
-        t_first = t0 + jitter
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = ray(t0 + 0.5 * jitter)
-        mei.wi = wi
-        sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
-        st = sigma_t[0]
-        seg = dr.minimum(jitter, t1 - t0)
-        att = dr.exp(-st * seg)
-        lit = active & (st > 0) & (seg > 0)
-        albedo = sigma_s / dr.maximum(st, 1e-30)
-        S = self._inscattered(b, mei.p, wi, lit)
-        L = dr.select(lit, (1 - att) * albedo * S, 0.0)
-        t, T, L = dr.while_loop((t_first, att, L), cond, body, labels=("t", "T", "L"), label="primary")
+        # the first step ends at the jittered grid point, so that the steps tile [t0, t1]
+        t_grid = t0 + sampler.next_1d(active) * h
+        state = (mi.Float(t0), t_grid, mi.Float(1.0), mi.Color3f(0.0))
+        t, _, T, L = dr.while_loop(state, cond, body, labels=("t", "t_grid", "T", "L"), label="primary")
         return L, T
 
     def _optical_depth_march(self, b, ray, t0, t1, active, tau_star=None):

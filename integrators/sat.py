@@ -6,23 +6,21 @@ depth over concentric cubic shells around the shading point; soft shadows cover 
 with a sequence of axis-aligned cuboids along the light's dominant axis. Both exponentiate the summed
 optical depth once: exp(-sum), not a mean of transmittances.
 
-The primary march, the scene reading and the compositing are those of ``gaussian_cone`` with
-``shading="steps"`` (this class derives from it and replaces only the lighting); only the transmittance
-toward the lights differs.
+The scene reading, the primary march and the compositing are those of ``gaussian_cone`` with
+``shading="steps"``, shared through :mod:`.common`; only the transmittance toward the lights differs.
 """
 from __future__ import annotations
 
-import contextlib
 import math
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_kernels import Box, opaque
-from .gaussian_cone import GaussianConeIntegrator
-from .occupancy import Occupancy
-from .scene_lighting import UnsupportedSceneError, ambient_lobes, check_grid_alignment, medium_grid, scene_lights
+from .common import SHADE_AT, Params, env_radiance, exit_distance, phase_value, primary_march, read_scene
+from .scene_lighting import UnsupportedSceneError
+
+_PLUGIN = "sat"
 
 #: E[1 / max_k |w_k|] over uniform directions w: the mean chord of a unit-thickness cubic shell seen from its
 #: centre, (6 / 4 pi) * int_{[-1,1]^2} du dv / (1 + u^2 + v^2). With it the shell sum below is exact for a
@@ -30,46 +28,6 @@ from .scene_lighting import UnsupportedSceneError, ambient_lobes, check_grid_ali
 CUBE_MEAN_CHORD = 1.2213748039031693
 
 TAU_OPAQUE = 30.0  # a shadow march that has gathered this optical depth (T < 1e-13) stops
-
-
-# ---------------------------------------------------------------- shared by sat and slice_dos
-
-
-def param_int(props, plugin, name, default, lo=None, hi=None, allowed=None):
-    """An integer parameter, checked; the error names the plugin, the parameter and what is accepted."""
-    v = props.get(name, default)
-    if isinstance(v, float) and v.is_integer():
-        v = int(v)
-    ok = isinstance(v, int) and not isinstance(v, bool)
-    ok = ok and (allowed is None or v in allowed) and (lo is None or v >= lo) and (hi is None or v <= hi)
-    if not ok:
-        acc = f"one of {list(allowed)}" if allowed else f"an integer in [{lo}, {hi}]"
-        raise ValueError(f"{plugin}: {name}={v!r}; accepted: {acc}")
-    return v
-
-
-def param_float(props, plugin, name, default, lo=-math.inf, hi=math.inf, lo_open=False):
-    """A float parameter in [lo, hi] (or (lo, hi] with lo_open); the error names plugin and parameter."""
-    v = props.get(name, default)
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{plugin}: {name}={v!r} is not a number") from None
-    if math.isnan(v) or v < lo or v > hi or (lo_open and v == lo):
-        raise ValueError(f"{plugin}: {name}={v!r}; accepted: a number in {'(' if lo_open else '['}{lo}, {hi}]")
-    return v
-
-
-@contextlib.contextmanager
-def scene_errors(plugin: str):
-    """Re-raise scene_lighting's refusals (worded for gaussian_cone) under this plugin's name."""
-    try:
-        yield
-    except UnsupportedSceneError as e:
-        msg = str(e)
-        if msg.startswith("gaussian_cone:"):
-            msg = plugin + ":" + msg[len("gaussian_cone:"):]
-        raise UnsupportedSceneError(msg) from e
 
 
 # ---------------------------------------------------------------- the table (host)
@@ -101,14 +59,14 @@ def box_integral_numpy(sigma_t, spacing_xyz, box_min, lo, hi) -> float:
 class DeviceSAT:
     """The SAT on the device (Float64) and the box integral of sigma_t from it."""
 
-    def __init__(self, grid, box: Box):
+    def __init__(self, grid):
         sat = build_sat(grid.sigma_t)
         self.max_value = float(sat[-1, -1, -1])
         self.data = mi.Float64(sat.ravel())
         self.n_xyz = grid.dims_xyz
         self.n = [dr.opaque(mi.UInt32, n) for n in self.n_xyz]
         self.nf = [dr.opaque(mi.Float64, float(n)) for n in self.n_xyz]
-        self.lo = [dr.opaque(mi.Float64, v) for v in box.min_xyz]
+        self.lo = [dr.opaque(mi.Float64, float(v)) for v in grid.box_min]
         sp = grid.spacing_xyz
         self.inv_sp = [dr.opaque(mi.Float64, 1.0 / v) for v in sp]
         self.voxel_volume = dr.opaque(mi.Float64, float(np.prod(sp)))
@@ -172,11 +130,7 @@ def cuboid_geometry(to_light, half_angle_deg: float) -> dict:
     return out
 
 
-class _Setup:
-    """What one render needs: medium, lights, box, SAT, occupancy (for the shared primary march)."""
-
-
-class SATIntegrator(GaussianConeIntegrator):
+class SATIntegrator(mi.SamplingIntegrator):
     r"""
     .. _integrator-sat:
 
@@ -191,7 +145,11 @@ class SATIntegrator(GaussianConeIntegrator):
      * - shell_step
        - |float|
        - Radius step of the shells in voxels of the medium grid (smallest spacing); the outermost shell has
-         half-size ``shells * shell_step``. (Default: 1)
+         half-size ``shells * shell_step`` (re-implementation: 1). (Default: 1)
+     * - ao_weighting
+       - |string|
+       - How the shells' extinction becomes an optical depth: ``reimpl`` (the authors' re-implementation)
+         or ``chord`` (normalised; exact for homogeneous media). See below. (Default: ``reimpl``)
      * - shadow_step
        - |float|
        - Length of each shadow cuboid along the light's dominant axis, in voxels (re-implementation's
@@ -199,7 +157,7 @@ class SATIntegrator(GaussianConeIntegrator):
      * - shadow_initial_step
        - |float|
        - Gap before the first shadow cuboid, in voxels along the dominant axis, with nothing sampled
-         (re-implementation: 2). (Default: 0)
+         (re-implementation: 2). (Default: 2)
      * - shadow_distance
        - |float|
        - Length of the shadow cones in world units; negative: to the edge of the medium's box, which is what
@@ -210,113 +168,101 @@ class SATIntegrator(GaussianConeIntegrator):
      * - termination
        - |float|
        - The primary march stops once the transmittance from the eye falls below this. (Default: 0.01)
-     * - empty_space_block
-       - |int|
-       - Leap over empty blocks of this many voxels in the primary march; 0 disables. (Default: 8)
+     * - shade_at
+       - |string|
+       - Where a primary step is lit (:data:`.common.SHADE_AT`): ``centre`` (as ``gaussian_cone``'s
+         paper/improved presets), ``expected`` or ``sampled``. (Default: ``centre``)
      * - sphere_cones
        - |int|
-       - Directions that weight an ``envmap``'s radiance by the phase function (the occlusion itself is one
-         value for all of them). (Default: 8)
+       - Directions that weight an ``envmap``'s radiance by the non-cone part of the phase function (the
+         occlusion itself is one value for all directions). (Default: 8)
      * - hide_emitters
        - |bool|
        - Hide the environment seen directly through the medium. (Default: false)
 
-    **Ambient occlusion** (under ``constant`` / ``envmap``). Cubes of half-size r_i = i * shell_step voxels
-    (i = 1..shells) are centred on the shading point; the SAT gives each cube's extinction integral, the
-    difference of two consecutive cubes a shell's mean extinction. The occlusion is
-    exp(-sum_i mean_i * c * (r_i - r_{i-1})) with c = :data:`CUBE_MEAN_CHORD` = 1.2214, the mean chord of a
-    cubic shell of unit thickness. This is the paper's 1/r^2 weighting of the volume (the direction-averaged
-    optical depth int tau(y) / (4 pi |y|^2) dV) with |y| taken as the shell's radius; it is exact for a
-    homogeneous medium. The authors' re-implementation instead multiplies sum_i S_i / r_i^2 (S_i the shell's
-    voxel sum) by 1 / r_n^2, i.e. about 24 / (c * shells * shell_step^2) times less optical depth (a darkness
-    factor): ``sat`` uses the normalised form, so no weight needs tuning. The method is **omnidirectional**:
-    the ``cone_phase`` lobe (directional occlusion toward the eye, what ``gaussian_cone`` and ``volpath``
-    compute) gets the same occlusion as every other direction, including the medium behind the point and
-    beside it; and it only sees medium within the outermost shell. Both are properties of the method, not
-    of this implementation.
+    **Ambient occlusion** (under ``constant`` / ``envmap``; every lobe of the phase function gets it).
+    Cubes of half-size r_i = i * shell_step voxels (i = 1..n, n = shells) are centred on the shading point;
+    the SAT gives each cube's extinction integral I_i, and the shell between two cubes its integral
+    dI_i = I_i - I_{i-1} (world units: sigma_t x volume). The occlusion is exp(-tau_AO) with
+
+    - ``reimpl`` (``rc1pextbsd/ebs_ray_bbox_marching.comp``): tau_AO = (1 / n_s^2) sum_i S_i / i_s^2, with
+      S_i = dI_i / v^2 the shell's voxel sum times the voxel length v (the re-implementation's unit: one
+      voxel = one length unit), i_s = i * shell_step and n_s = n * shell_step. A 1/r^2 weighting of the
+      volume with an ad-hoc overall 1/r_n^2: about 24 / (n_s^2 * 1.22) of the direction-averaged optical
+      depth of a homogeneous medium (x0.09 at the defaults), and not invariant to the voxel size;
+    - ``chord``: tau_AO = sum_i dI_i / V_i * c * (r_i - r_{i-1}), V_i the shell's volume and c =
+      :data:`CUBE_MEAN_CHORD` = 1.2214 the mean chord of a cubic shell of unit thickness: the paper's 1/r^2
+      weighting int sigma_t(y) / (4 pi |y|^2) dV (the direction-averaged optical depth out to r_n) with |y|
+      taken as the shell's radius, exact for a homogeneous medium.
+
+    The method is **omnidirectional**: the ``cone_phase`` lobe (directional occlusion toward the eye, what
+    ``gaussian_cone`` and ``volpath`` compute) gets the occlusion of all directions, including the medium
+    behind and beside the point, out to r_n only; and it exponentiates a mean optical depth (exp(-mean),
+    never darker than the mean of transmittances it stands for). Both are properties of the method.
 
     **Shadows** (``directional`` / ``cone_light``, weighted by the phase function toward the light, as in
     ``gaussian_cone``). The cone of the light's half-angle toward it is covered by cuboids of length
-    ``shadow_step`` voxels along the light's dominant axis; across it, each cuboid spans the cone's two edge
-    rays in each secondary plane at the cuboid's middle (the re-implementation's construction), at least
-    one voxel wide. The optical depth is sum(mean extinction x ray length through the cuboid), the
-    transmittance exp(-.). Cuboids are volume-aligned, so an oblique cone is over-covered: enlarged,
-    blurred shadows (METHOD 4). The march stops at the box edge or after ``shadow_distance``.
+    ``shadow_step`` voxels along the light's dominant axis, after a gap of ``shadow_initial_step``; across
+    it, each cuboid spans the cone's two edge rays in each secondary plane at the cuboid's middle (the
+    re-implementation's construction), at least one voxel wide. The optical depth is sum(mean extinction x
+    ray length through the cuboid) (the re-implementation sums the means alone), the transmittance exp(-.).
+    Cuboids are volume-aligned and at least a voxel wide, so they over-cover the cone, and their mean
+    extinction is exponentiated once: enlarged, blurred, too light shadows (METHOD 4). The march stops at
+    the box edge or after ``shadow_distance``.
 
     **Precision.** The SAT is built and stored in float64 (host and device), and box corners are computed
-    in float64 from the float32 shading point, so differences of large prefix sums lose no small boxes:
-    float32 storage would give absolute errors of ~6e-8 x the volume's total extinction per corner.
+    in float64 from the float32 shading point, so differences of large prefix sums lose no small boxes
+    (float32 storage would give absolute errors of ~6e-8 x the volume's total extinction per corner).
+    Trilinear interpolation of the SAT integrates the nearest-voxel extinction exactly over any box, so
+    boxes need no rounding to whole voxels; ``volpath`` sees the trilinear extinction (same mass).
+    Cost: 64 float64 gathers per box (8 corners x 8 trilinear taps): ``shells`` boxes per AO evaluation,
+    one per cuboid per sun.
 
-    The primary march is ``gaussian_cone``'s (``shading="steps"``): lighting at every step, composited
-    front to back, with the same scene support and refusals.
+    Scenes, primary march and refusals are ``gaussian_cone``'s (:func:`.common.read_scene`,
+    :func:`.common.primary_march`); lights must have half-angles below 45 degrees.
     """
 
-    PLUGIN = "sat"
-
     def __init__(self, props: mi.Properties):
-        mi.SamplingIntegrator.__init__(self, props)
-        p = self.PLUGIN
-        self.shells = param_int(props, p, "shells", 15, lo=1, hi=256)
-        self.shell_step = param_float(props, p, "shell_step", 1.0, lo=0.0, hi=1e3, lo_open=True)
-        self.ao_weighting = props.get("ao_weighting", "chord")
-        if self.ao_weighting not in ("chord", "reimpl"):
-            raise ValueError(f"{p}: ao_weighting={self.ao_weighting!r}; accepted: 'chord' (normalised, exact for "
-                             "homogeneous media) or 'reimpl' (the authors' re-implementation)")
-        self.shadow_step = param_float(props, p, "shadow_step", 2.0, lo=0.0, hi=1e3, lo_open=True)
-        self.shadow_initial_step = param_float(props, p, "shadow_initial_step", 0.0, lo=0.0, hi=1e4)
-        self.shadow_distance = param_float(props, p, "shadow_distance", -1.0)
-        self.step_size = param_float(props, p, "step_size", 0.5, lo=1e-3, hi=64)
-        self.termination = param_float(props, p, "termination", 0.01, lo=0.0, hi=1.0)
-        self.empty_space_block = param_int(props, p, "empty_space_block", 8, lo=0, hi=256)
-        self.sphere_cones = param_int(props, p, "sphere_cones", 8, lo=2, hi=64)
-        self.hide_emitters = bool(props.get("hide_emitters", False))
-        # what gaussian_cone's primary march reads
-        self.shading = "steps"
-        self.emission_absorption = False
-        self.light_cache = 0
-        self._caches = {}
-        self.stats = {"sat": 0}
+        super().__init__(props)
+        p = Params(props, _PLUGIN)
+        self.shells = p.int("shells", 15, lo=1, hi=256)
+        self.shell_step = p.float("shell_step", 1.0, lo=0.0, hi=1e3, lo_open=True)
+        self.ao_weighting = p.choice("ao_weighting", "reimpl", ("reimpl", "chord"))
+        self.shadow_step = p.float("shadow_step", 2.0, lo=0.0, hi=1e3, lo_open=True)
+        self.shadow_initial_step = p.float("shadow_initial_step", 2.0, lo=0.0, hi=1e4)
+        self.shadow_distance = p.float("shadow_distance", -1.0)
+        self.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
+        self.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
+        self.shade_at = p.choice("shade_at", "centre", SHADE_AT)
+        self.sphere_cones = p.int("sphere_cones", 8, lo=1, hi=64)
+        self.hide_emitters = p.bool("hide_emitters", False)
+        self._cache_key, self._setup = None, None
 
     def to_string(self):
-        return (f"SATIntegrator[shells={self.shells}, shell_step={self.shell_step}, "
+        return (f"SATIntegrator[shells={self.shells}, shell_step={self.shell_step}, ao_weighting={self.ao_weighting}, "
                 f"shadow_step={self.shadow_step}, step_size={self.step_size}]")
 
     # ------------------------------------------------------------ precomputation (host, cached)
 
-    def _prepare(self, scene) -> _Setup:
-        with scene_errors(self.PLUGIN):
-            grid = medium_grid(scene)
-            env, suns = scene_lights(scene)
-            lobes = ambient_lobes(grid.medium, self.sphere_cones) if env is not None else None
-        b = _Setup()
-        b.grid, b.env, b.suns, b.medium, b.lobes = grid, env, suns, grid.medium, lobes
-        b.box = Box(grid.box_min, grid.box_max)
-        voxel = float(min(grid.spacing_xyz))
-        b.voxel = voxel
-        b.step = self.step_size * voxel
-        b.cache = None
-        key = self._key(grid.sigma_t, grid.box_min, grid.box_max, self.empty_space_block)
-
-        def build():
-            with scene_errors(self.PLUGIN):
-                check_grid_alignment(grid)
-            occ = Occupancy(grid.sigma_t, b.box, self.empty_space_block) if self.empty_space_block else None
-            return DeviceSAT(grid, b.box), occ
-
-        b.sat, b.occ = self._cached("sat", key, build)
-        b.L_sh = self.shadow_distance if self.shadow_distance >= 0 else grid.diagonal
-        b.cuboids = []
-        for s in suns:
+    def _prepare(self, scene):
+        key, build = read_scene(scene, _PLUGIN, step_size=self.step_size, occlusion_distance=-1.0,
+                                shadow_distance=self.shadow_distance, sphere_cones=self.sphere_cones)
+        if key == self._cache_key:
+            return self._setup
+        b = build()
+        for s in b.suns:
             if s.half_angle_deg >= 45.0:
-                raise UnsupportedSceneError(f"sat: light {s.name!r} has half-angle {s.half_angle_deg} deg; the "
-                                            "cuboid construction accepts half-angles below 45 deg")
-            b.cuboids.append(cuboid_geometry(s.to_light, s.half_angle_deg))
+                raise UnsupportedSceneError(f"{_PLUGIN}: light {s.name!r} has half-angle {s.half_angle_deg} deg; "
+                                            "the cuboid construction accepts half-angles below 45 deg")
+        b.sat = DeviceSAT(b.grid)
+        b.cuboids = [cuboid_geometry(s.to_light, s.half_angle_deg) for s in b.suns]
         # the environment's radiance weighted by the whole phase function (the occlusion is one value)
         b.amb_dirs = []
-        if lobes is not None:
-            if lobes.cone_weight > 0:
-                b.amb_dirs.append((None, lobes.cone_weight))  # the cone lobe's axis: wi
-            b.amb_dirs += [(d, w) for d, w in zip(lobes.sphere_dirs, lobes.sphere_weights) if w > 0]
+        if b.lobes is not None:
+            if b.lobes.cone_weight > 0:
+                b.amb_dirs.append((None, b.lobes.cone_weight))  # the cone lobe's axis: wi
+            b.amb_dirs += [(d, w) for d, w in zip(b.lobes.sphere_dirs, b.lobes.sphere_weights) if w > 0]
+        self._setup, self._cache_key = b, key
         return b
 
     # ------------------------------------------------------------ lighting (traced into the kernel)
@@ -372,12 +318,8 @@ class SATIntegrator(GaussianConeIntegrator):
                 lo[k], hi[k] = p64[k] - a1, p64[k] - a
             am = 0.5 * (a + a1)
             for j, (t_lo, t_hi, sp) in cross.items():
-                if getattr(self, "_sweep", False):
-                    l_, h_ = p64[j] + dr.minimum(a * t_lo, a1 * t_lo), p64[j] + dr.maximum(a * t_hi, a1 * t_hi)
-                    mid, half = 0.5 * (l_ + h_), dr.maximum(0.5 * (h_ - l_), 0.5 * sp * getattr(self, "_minw", 1.0))
-                else:
-                    mid = p64[j] + am * 0.5 * (t_lo + t_hi)
-                    half = 0.5 * dr.maximum(am * (t_hi - t_lo), sp * getattr(self, "_minw", 1.0))  # at least one voxel across
+                mid = p64[j] + am * 0.5 * (t_lo + t_hi)
+                half = 0.5 * dr.maximum(am * (t_hi - t_lo), sp)  # at least one voxel across
                 lo[j], hi[j] = mid - half, mid + half
             vol = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2])
             mean = b.sat.box_integral(lo, hi) / vol
@@ -394,26 +336,33 @@ class SATIntegrator(GaussianConeIntegrator):
             frame = mi.Frame3f(wi)
             L_amb = mi.Color3f(0.0)
             for d, w in b.amb_dirs:
-                dw = wi if d is None else frame.to_world(mi.Vector3f(*(opaque(c) for c in d)))
-                L_amb += opaque(w) * self._env_radiance(b, dw, active)
+                dw = wi if d is None else frame.to_world(mi.Vector3f(*d))
+                L_amb += w * env_radiance(b, dw, active)
             S += L_amb * dr.exp(-self._ao_optical_depth(b, p, active))
-        if b.suns and b.L_sh > 0:
-            ctx = mi.PhaseFunctionContext(None)
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p, mei.wi = p, wi
-            mei.sh_frame = mi.Frame3f(wi)
-            phase = b.medium.phase_function()
-            L_sh = opaque(b.L_sh)
+        if b.L_sh > 0:
             for s, g in zip(b.suns, b.cuboids):
-                d = mi.Vector3f(*(opaque(c) for c in s.to_light))
-                pv = phase.eval_pdf(ctx, mei, d, active)[0]
-                lit = active & (dr.max(pv) > 0)
-                dist = dr.minimum(b.box.exit_distance(p, d), L_sh)
+                d = mi.Vector3f(*s.to_light)
+                pv = phase_value(b, p, wi, d, active)
+                lit = active & (dr.max(pv) > 0)  # no cuboids where the phase function is zero toward the light
+                dist = dr.minimum(exit_distance(b, p, d), b.L_sh)
                 T = dr.exp(-self._shadow_optical_depth(b, g, p, dist, lit))
-                power = mi.Color3f(*(opaque(c) for c in s.power))
-                S += dr.select(lit, power * pv * T, 0.0)
+                S += dr.select(lit, mi.Color3f(s.power) * pv * T, 0.0)
         return S
 
+    # ------------------------------------------------------------ render
 
-__all__ = ["SATIntegrator", "CUBE_MEAN_CHORD", "build_sat", "box_integral_numpy", "cuboid_geometry", "DeviceSAT",
-           "param_int", "param_float", "scene_errors"]
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        b = self._prepare(scene)
+        L = primary_march(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit),
+                          termination=self.termination, hide_emitters=self.hide_emitters, shade_at=self.shade_at)
+        return L, mi.Bool(True), []
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+
+__all__ = ["SATIntegrator", "CUBE_MEAN_CHORD", "TAU_OPAQUE", "build_sat", "box_integral_numpy", "cuboid_geometry",
+           "DeviceSAT"]

@@ -170,9 +170,9 @@ def _phase_profile(phase, n: int = 2048):
     vals = []
     for az in (0.0, 2.1):
         wo = mi.Vector3f(np.sin(theta) * math.cos(az), np.sin(theta) * math.sin(az), np.cos(theta))
-        v = phase.eval_pdf(ctx, mei, wo)[0]
-        v = np.array(v)
-        vals.append(v[0] if v.ndim == 2 else v)
+        v = np.array(phase.eval_pdf(ctx, mei, wo)[0])
+        v = v[0] if v.ndim == 2 else v
+        vals.append(np.broadcast_to(v, theta.shape).astype(float))  # isotropic returns one literal value
     if np.max(np.abs(vals[0] - vals[1])) > 1e-4 * max(1e-6, np.max(vals[0])):
         raise UnsupportedSceneError(f"gaussian_cone: phase function {phase.class_name()} is not rotationally "
                                     "symmetric about the incident direction; supported: cone_phase, isotropic, "
@@ -245,7 +245,8 @@ def _phase_profile_at(phase, thetas):
     mei.sh_frame = mi.Frame3f(mei.wi)
     wo = mi.Vector3f(np.sin(thetas), 0 * thetas, np.cos(thetas))
     v = np.array(phase.eval_pdf(ctx, mei, wo)[0])
-    return v[0] if v.ndim == 2 else v
+    v = v[0] if v.ndim == 2 else v
+    return np.broadcast_to(v, thetas.shape).astype(float)
 
 
 # ---------------------------------------------------------------- emitters

@@ -22,7 +22,9 @@ indices first), so the noise rule stops after at most a window of extra work, wh
 Workers need volcone installed (the same Mitsuba / Dr.Jit / volcone versions as the client: images of
 other versions are refused, since the versions are part of the key) and the volume data
 (``$VOLCONE_DATA`` or ``../shared/data`` beside the repository; a config's ``[volume] file`` must be a path
-valid on the workers).
+valid on the workers). The embedded LocalCluster starts its workers with multiprocessing's "spawn", so a
+script that calls :func:`render_reference_distributed` needs the usual ``if __name__ == "__main__":`` guard
+(the ``volcone`` command has one).
 """
 from __future__ import annotations
 
@@ -34,7 +36,7 @@ import socket
 import threading
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping
 
 import numpy as np
 
@@ -146,12 +148,9 @@ def _connect(scheduler, n_workers: int, threads_per_worker: int, connect_timeout
             # No memory limit: the nanny would kill a worker whose render briefly needs a lot of memory.
             cluster = stack.enter_context(LocalCluster(
                 n_workers=n_workers, threads_per_worker=threads_per_worker, processes=True,
-                dashboard_address=None, memory_limit=None))
+                dashboard_address=":0", memory_limit=None))  # any free port: 8787 may be taken
             client = stack.enter_context(Client(cluster))
         else:
-            if not isinstance(scheduler, str) or not scheduler:
-                raise ValueError(f"render_reference_distributed(scheduler): expected None (embedded LocalCluster) "
-                                 f"or a scheduler address such as 'tcp://host:8786', got {scheduler!r}")
             try:
                 client = stack.enter_context(Client(scheduler, timeout=connect_timeout_s))
             except (OSError, TimeoutError, ValueError) as e:
@@ -172,7 +171,7 @@ def _window(client, max_in_flight: int | None) -> int:
     return 2 * max(1, sum(client.nthreads().values()))
 
 
-def _merge_results(client, desc, drjit_threads, folder, key, doc, state, spp_per_batch, max_spp,
+def _merge_results(client, desc, drjit_threads, folder, doc, state, spp_per_batch, max_spp,
                    target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar):
     """Submit batches from ``state.n`` on, merge them in index order, stop by the rules; return (state, reason)."""
     from distributed import as_completed
@@ -183,7 +182,7 @@ def _merge_results(client, desc, drjit_threads, folder, key, doc, state, spp_per
     futures: dict = {}            # future -> batch index, in flight
     early: dict[int, tuple] = {}  # batch index -> (image, seconds), waiting for its predecessors
     stream = as_completed()
-    next_index = state.n
+    next_index = n_start = state.n
     try:
         while reason is None:
             limit = state.n + _window(client, max_in_flight)
@@ -213,10 +212,11 @@ def _merge_results(client, desc, drjit_threads, folder, key, doc, state, spp_per
             if merged:
                 gt._write_state(folder / gt.STATE_FILE, state)
                 rn = gt._state_rel_noise(state)
-                bar.update(merged)
                 bar.set_postfix(spp=state.spp, rel_noise="n/a" if rn is None else f"{rn:.3g}",
                                 running=len(futures), refresh=False)
-            if reason is None and max_time_s is not None and time.perf_counter() - t_start >= max_time_s:
+                bar.update(merged)
+            if (reason is None and max_time_s is not None and state.n > n_start
+                    and time.perf_counter() - t_start >= max_time_s):  # at least one merged batch per session
                 reason = "max_time_s"
     finally:
         if futures:
@@ -299,6 +299,9 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     for name, v, none_ok in (("n_workers", n_workers, False), ("threads_per_worker", threads_per_worker, False),
                              ("max_in_flight", max_in_flight, True)):
         _check_count(name, v, none_ok)
+    if scheduler is not None and (not isinstance(scheduler, str) or not scheduler):
+        raise ValueError(f"render_reference_distributed(scheduler): expected None (embedded LocalCluster) or a "
+                         f"scheduler address such as 'tcp://host:8786', got {scheduler!r}")
     spp_per_batch, max_spp, seed_base = int(spp_per_batch), int(max_spp), int(seed_base)
     if mi.variant() is None:
         volcone.set_variant()
@@ -343,7 +346,7 @@ def _render_on_cluster(cfg, res, hide, folder, key, doc, state, spp_per_batch, m
         bar = tqdm(total=-(-max_spp // spp_per_batch), initial=state.n, unit="batch",
                    desc=f"reference {key} on {where}", disable=not progress, leave=False)
         try:
-            return _merge_results(client, desc, drjit_threads, folder, key, doc, state, spp_per_batch, max_spp,
+            return _merge_results(client, desc, drjit_threads, folder, doc, state, spp_per_batch, max_spp,
                                   target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar)
         finally:
             bar.close()

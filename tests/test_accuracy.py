@@ -1,6 +1,6 @@
 """gaussian_cone against the volpath ground truth on small versions of real configs (AO, shadows, both).
 
-References: tests/references (volpath max_depth=2, 1024 spp, 32x32, volumes downsampled 4x), made by
+References: tests/references (volpath max_depth=2, 1024 spp, 32x32, volumes downsampled 4x; gaussian_cone at 64 spp), made by
 tests/make_references.py; a missing or stale one is rendered here (a few minutes). The error measure is the
 relative RMSE corrected for the reference's own noise. Thresholds were set from measured values (README,
 "Accuracy") with a margin of about 15 % for the cone's own pixel noise; they are never to be loosened.
@@ -11,10 +11,11 @@ import pytest
 from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_config
 
 # measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
-THRESHOLDS = {  # measured x 1.15 (paper 1.356 / 1.122 / 0.718; improved 0.253 / 0.408 / 0.216; accurate 0.605 / 0.650 / 0.372)
-    ("vis_male", "paper"): 1.56, ("engine", "paper"): 1.29, ("bonsai", "paper"): 0.83,
-    ("vis_male", "improved"): 0.29, ("engine", "improved"): 0.47, ("bonsai", "improved"): 0.25,
-    ("vis_male", "accurate"): 0.70, ("engine", "accurate"): 0.75, ("bonsai", "accurate"): 0.43,
+THRESHOLDS = {  # measured x 1.15 at 64 spp (paper 1.335 / 1.093 / 0.687; improved 0.184 / 0.136 / 0.132;
+    # accurate 0.427 / 0.213 / 0.221)
+    ("vis_male", "paper"): 1.54, ("engine", "paper"): 1.26, ("bonsai", "paper"): 0.79,
+    ("vis_male", "improved"): 0.21, ("engine", "improved"): 0.16, ("bonsai", "improved"): 0.15,
+    ("vis_male", "accurate"): 0.49, ("engine", "accurate"): 0.245, ("bonsai", "accurate"): 0.25,
 }
 
 
@@ -23,7 +24,7 @@ def _errors(name, preset):
     from volcone.render import render_config
 
     ref = reference(name)
-    img, _, _ = render_config(small_config(name), "gaussian_cone", spp=8, resolution=ACCURACY_RES,
+    img, _, _ = render_config(small_config(name), "gaussian_cone", spp=64, resolution=ACCURACY_RES,
                               params={"preset": preset}, warm_runs=0)
     assert np.all(np.isfinite(img)) and img.min() >= 0
     return all_metrics(img, ref.mean, ref.stderr), ref

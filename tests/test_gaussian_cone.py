@@ -114,3 +114,22 @@ def test_bad_parameters_name_the_parameter(params, word):
     with pytest.raises(Exception) as e:
         mi.load_dict({"type": "gaussian_cone", **params})
     assert f"gaussian_cone: {word}=" in _chain(e.value)
+
+
+def test_isotropic_lobe_under_the_sky_uses_sphere_cones():
+    """Full-sphere AO of a homogeneous cube against volpath (measured: +15 % with 8 sphere cones)."""
+    import mitsuba as mi
+
+    d = {"type": "scene",
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "homogeneous", "sigma_t": 0.5, "albedo": 0.8, "phase": {"type": "isotropic"}}},
+         "sky": {"type": "constant"},
+         "sensor": {"type": "perspective", "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5],
+                                                                                    target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
+    scene = mi.load_dict(d)
+    gc = _render(scene, spp=16, hide_emitters=True).mean()
+    vp = np.array(mi.render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True}),
+                            spp=4096), np.float64).mean()
+    print(f"isotropic sky: gaussian_cone {gc:.4f}, volpath {vp:.4f}")
+    assert abs(gc / vp - 1) < 0.2

@@ -120,6 +120,13 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     if (v["dataset"] is None) == (v["file"] is None):
         raise ConfigError(f"{source}: [volume] needs exactly one of 'dataset' (a name from "
                           "../shared/data/catalog.json) or 'file' (a path)")
+    for k in ("dataset", "file"):
+        if v[k] is not None and (not isinstance(v[k], str) or not v[k].strip()):
+            raise ConfigError(f"{w('volume', k)}: expected a non-empty string "
+                              f"({'a data set name' if k == 'dataset' else 'a file path'}), got {v[k]!r}")
+    if v["byte_order"] not in ("little", "big"):
+        raise ConfigError(f"{w('volume', 'byte_order')}: {v['byte_order']!r}; accepted: 'little' or 'big' "
+                          "(raw files)")
     if v["spacing"] is not None:
         v["spacing"] = _check_vec(w("volume", "spacing"), v["spacing"], 3, positive=True)
     if v["resample"] is not None:

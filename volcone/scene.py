@@ -56,6 +56,37 @@ def _grids_cached(key: str):
         tuple(float(s) for s in vol.world_size_xyz)
 
 
+def check_grids(grids, where: str = "scene_dict(grids=...)"):
+    """Validate caller-given (sigma_t, albedo, world size) before they reach Mitsuba; return them as float32."""
+    from .volumes import check_finite
+
+    try:
+        sigma_t, albedo, world = grids
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: expected (sigma_t, albedo, world_size), got {type(grids).__name__}") from None
+    sigma_t, albedo = np.asarray(sigma_t), np.asarray(albedo)
+    if sigma_t.ndim != 3 or 0 in sigma_t.shape:
+        raise ConfigError(f"{where}: sigma_t must have shape (z, y, x), got {sigma_t.shape}")
+    if albedo.shape != sigma_t.shape + (3,):
+        raise ConfigError(f"{where}: albedo must have shape {sigma_t.shape + (3,)} (z, y, x, RGB), got {albedo.shape}")
+    for name, a in (("sigma_t", sigma_t), ("albedo", albedo)):
+        if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+            raise ConfigError(f"{where}: {name} must be a real array, got dtype {a.dtype}")
+    check_finite(sigma_t, f"{where}: sigma_t (extinction per world unit)")
+    check_finite(albedo, f"{where}: albedo")
+    if albedo.max() > 1:
+        i = np.unravel_index(int(np.argmax(albedo > 1)), albedo.shape)
+        raise ConfigError(f"{where}: albedo must lie in [0, 1]; the first value above 1 is {albedo[i]!r} at "
+                          f"(x, y, z) = ({i[2]}, {i[1]}, {i[0]}), channel {i[3]}")
+    try:
+        w = [float(x) for x in world]
+    except (TypeError, ValueError):
+        w = []
+    if len(w) != 3 or not all(math.isfinite(x) and x > 0 for x in w):
+        raise ConfigError(f"{where}: world size must be 3 positive finite numbers (x, y, z), got {world!r}")
+    return np.asarray(sigma_t, np.float32), np.asarray(albedo, np.float32), tuple(w)
+
+
 def medium_grids(cfg: Config):
     """(sigma_t (z,y,x) float32 per world unit, albedo (z,y,x,3) float32, world size (x,y,z))."""
     key = json.dumps({"volume": cfg.volume, "transfer": cfg.transfer, "source": cfg.source}, sort_keys=True)
@@ -122,7 +153,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
     """A dict for ``mi.load_dict`` (the variant must be set and volcone registered)."""
     import mitsuba as mi
 
-    sigma_t, albedo, world = grids if grids is not None else medium_grids(cfg)
+    sigma_t, albedo, world = check_grids(grids) if grids is not None else medium_grids(cfg)
     T = mi.ScalarTransform4d  # double precision, as the XML parser: dict and XML scenes render identically
     w = [float(x) for x in world]
     half = [0.5 * x for x in w]

@@ -30,6 +30,7 @@ ALPHA_MAX = 1.0 - 1e-6
 #: the extinction per world unit of ``ALPHA_MAX``: -ln(1e-6) ~ 13.8155.
 SIGMA_T_MAX_OPACITY = -math.log1p(-ALPHA_MAX)
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 _AMOUNT_FIELD = {"opacity": "alpha", "extinction": "extinction"}
 _DICT_KEYS = {"kind", "values", "alpha", "extinction", "color", "density_scale", "name"}
 
@@ -115,6 +116,10 @@ class TransferFunction:
             raise ValueError(f"{p} field 'density_scale': must be a finite number >= 0, got "
                              f"{self.density_scale!r}")
         self.density_scale = ds
+        top = (SIGMA_T_MAX_OPACITY if self.kind == "opacity" else float(self.amounts.max())) * ds
+        if top > _FLOAT32_MAX:  # the float32 grids Mitsuba reads would hold inf
+            raise ValueError(f"{p} field 'density_scale': the largest extinction, {top:.4g} per world unit, "
+                             f"overflows float32; accepted: extinction x density_scale <= {_FLOAT32_MAX:.4g}")
         self.name = str(self.name)
 
     # ----------------------------------------------------------------------------------------------

@@ -1,0 +1,575 @@
+"""Stress tests and properties of gaussian_cone (issue 6): extreme inputs give finite, bounded images or a
+clean refusal; adding density never brightens; AO never increases with the occlusion distance; fixed seeds
+repeat; thin cones approach the ray-marched transmittance; images do not depend on the units.
+
+Bounds through the image (``hide_emitters``, albedo <= 1):
+
+- ``ao``: a constant emitter of radiance 1 and a ``cone_phase`` lobe. A pixel is
+  ``sum T (1 - att) albedo AO <= 1 - T_eye <= 1`` whenever the AO factor lies in [0, 1].
+- ``shadow``: a ``cone_light`` of irradiance 4 pi and an isotropic phase. Its radiance times solid angle
+  is ``4 pi * 2 / (1 + cos theta_s)``, so a pixel is ``<= (1 - T_eye) 2 / (1 + cos theta_s)`` whenever the
+  shadow factor lies in [0, 1].
+
+Every stress case is recorded in ``RESULTS`` as ``finite`` (rendered, bounds hold) or ``refused`` (a
+ValueError that names the plugin/parameter); a case that does neither fails (the known ones are marked
+``xfail(strict=True)`` with the bug in the reason and are counted as ``failed``).
+``pytest -s tests/test_stress.py`` prints ``stress: N cases, R refused cleanly, F rendered finite``.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+FLT_MAX = float(np.finfo(np.float32).max)
+PRESETS = ("paper", "improved", "accurate")
+INTEGRATORS = PRESETS + ("volpath",)
+#: float32 resolution of 1 - T (a pixel of a nearly transparent medium cannot be below one ulp of 1)
+EPS = 1e-6
+
+#: case id -> "finite" | "refused" | "failed"
+RESULTS: dict[str, str] = {}
+
+HYPO = settings(max_examples=6, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+def xfail(reason):
+    return pytest.mark.xfail(strict=True, reason=reason)
+
+
+# ---------------------------------------------------------------- scenes
+
+
+def _T():
+    import mitsuba as mi
+
+    return mi.ScalarTransform4d
+
+
+def sun_factor(half_angle_deg: float) -> float:
+    """cone_light: radiance x solid angle / irradiance = 2 (1 - cos) / sin^2 = 2 / (1 + cos)."""
+    return 2.0 / (1.0 + math.cos(math.radians(half_angle_deg)))
+
+
+def lights(model, ha=20.0, sun_ha=2.0, sun_dir=(0.3, -0.2, -1.0)):
+    """(phase dict, emitter dicts) of the two lighting models."""
+    if model == "ao":
+        return {"type": "cone_phase", "half_angle": ha}, {"sky": {"type": "constant", "radiance": 1.0}}
+    return {"type": "isotropic"}, {"sun": {"type": "cone_light", "direction": list(sun_dir), "half_angle": sun_ha,
+                                           "irradiance": 4 * math.pi}}
+
+
+def grid_scene(sigma, albedo=1.0, model="ao", res=8, ha=20.0, sun_ha=2.0, centre=(0, 0, 0), size=1.0,
+               cam=(0.0, -1.0, 4.0), target=(0.0, 0.0, 0.0), fov=40.0, unit=1.0, filter_type="trilinear"):
+    """A (z, y, x) extinction grid (per unit of the grid's own box) filling the cube centre +- size.
+
+    ``size`` may be a 3-vector (box aspect ratio). ``unit``: world units per scene unit; everything
+    (box, camera, clip planes) is scaled by it and the extinction divided by it, so the image must not
+    change. The camera sits at centre + unit * cam. ``filter_type``: of both grids (``nearest``: piecewise
+    constant, so that sigma_s = albedo sigma_t holds between voxel centres too).
+    """
+    import mitsuba as mi
+
+    T = _T()
+    c = np.asarray(centre, float)
+    s = np.broadcast_to(np.asarray(size, float), (3,)) * unit
+    sig = np.ascontiguousarray(sigma, np.float32)
+    alb = albedo if np.isscalar(albedo) else {
+        "type": "gridvolume", "grid": mi.VolumeGrid(np.ascontiguousarray(albedo, np.float32)[..., None]),
+        "to_world": T().translate((c - s).tolist()) @ T().scale((2 * s).tolist()), "filter_type": filter_type}
+    phase, em = lights(model, ha, sun_ha)
+    d = {"type": "scene",
+         "sensor": {"type": "perspective", "fov": fov, "near_clip": 1e-3 * unit, "far_clip": 1e4 * unit,
+                    "to_world": T().look_at(origin=(c + unit * np.asarray(cam)).tolist(),
+                                            target=(c + unit * np.asarray(target)).tolist(), up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 1}},
+         "box": {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().translate(c.tolist()) @ T().scale(s.tolist()),
+                 "interior": {"type": "heterogeneous", "scale": 1.0 / unit, "albedo": alb, "phase": phase,
+                              "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(sig[..., None]),
+                                          "filter_type": filter_type,
+                                          "to_world": T().translate((c - s).tolist()) @ T().scale((2 * s).tolist())}}},
+         **em}
+    return mi.load_dict(d)
+
+
+SLAB_D, SLAB_FOV = 10.0, 2.0
+
+
+def slab_scene(sigma_t, model="ao", ha=20.0, sun_ha=2.0, res=8):
+    """A homogeneous slab of thickness SLAB_D, albedo 1, seen head-on (wide enough that cones stay inside)."""
+    import mitsuba as mi
+
+    T = _T()
+    phase, em = lights(model, ha, sun_ha, sun_dir=(0.0, 0.0, -1.0))
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": SLAB_FOV,
+                   "to_world": T().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "slab": {"type": "cube", "to_world": T().scale([200.0, 200.0, SLAB_D / 2]), "bsdf": {"type": "null"},
+                 "interior": {"type": "homogeneous", "sigma_t": float(sigma_t), "albedo": 1.0, "phase": phase}},
+        **em})
+
+
+def slab_bound(sigma_t, model="ao", sun_ha=2.0):
+    """1 - T_eye of the most oblique pixel ray (the smallest path), times the sun factor."""
+    cos_max = math.cos(math.radians(SLAB_FOV / 2 * math.sqrt(2)))
+    b = -math.expm1(-min(float(sigma_t) * SLAB_D / cos_max, 700.0))
+    return b * (sun_factor(sun_ha) if model == "shadow" else 1.0)
+
+
+def random_grid(shape, seed=1, scale=3.0):
+    return (np.random.default_rng(seed).random(shape) * scale).astype(np.float32)
+
+
+def config_scene(name, res=8, **tables):
+    from volcone.config import load_config
+    from volcone.scene import load_scene
+
+    return load_scene(load_config(name).replace(**tables), resolution=(res, res), integrator=None)
+
+
+# ---------------------------------------------------------------- rendering and classification
+
+
+def integrator(name, **params):
+    import mitsuba as mi
+
+    if name == "volpath":
+        return mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True})
+    return mi.load_dict({"type": "gaussian_cone", "preset": name, "hide_emitters": True, **params})
+
+
+def render(scene, name, spp=2, seed=0, **params):
+    import mitsuba as mi
+
+    img = mi.render(scene, integrator=integrator(name, **params), spp=spp, seed=seed)
+    return np.array(img, np.float64)[..., :3]
+
+
+def chain(exc) -> list[BaseException]:
+    out = []
+    while exc is not None and exc not in out:
+        out.append(exc)
+        exc = exc.__cause__ or exc.__context__
+    return out
+
+
+def clean_refusal(exc, must_name=None) -> str | None:
+    """The message if ``exc`` (or what Mitsuba wrapped in it) is a ValueError that names what it refuses.
+
+    Mitsuba wraps a plugin's exception in a RuntimeError (mi.render: as the cause; mi.load_dict: as text,
+    'ValueError: ...'). Clean: a ValueError (subclass) whose message starts with a 'name:' prefix (plugin,
+    file or parameter) and, with ``must_name``, mentions that parameter.
+    """
+    msgs = [str(e) for e in chain(exc) if isinstance(e, ValueError)]
+    for e in chain(exc):
+        msgs += [m.group(2) for m in re.finditer(r"(\w*(?:ValueError|SceneError|ConfigError)): (.+)", str(e))]
+    for m in msgs:
+        if re.match(r"^[\w.()\[\]/ '-]+:", m.strip()) and (must_name is None or must_name in m):
+            return m
+    return None
+
+
+def run_case(case_id, build, name, bound, spp=1, must_name=None, **params):
+    """Render a stress case: finite, >= 0 and <= bound (+EPS), or refused cleanly. Records the outcome.
+
+    Returns ("finite", image) or ("refused", message).
+    """
+    RESULTS[case_id] = "failed"
+    try:
+        img = render(build(), name, spp=spp, **params)
+    except Exception as e:  # noqa: BLE001 - classified below
+        msg = clean_refusal(e, must_name)
+        assert msg, f"{case_id}: neither rendered nor refused cleanly: " + " <- ".join(
+            f"{type(x).__name__}: {str(x)[:300]}" for x in chain(e))
+        RESULTS[case_id] = "refused"
+        return "refused", msg
+    assert np.all(np.isfinite(img)), f"{case_id}: {int(np.sum(~np.isfinite(img)))} non-finite values"
+    assert img.min() >= 0, f"{case_id}: negative radiance {img.min()}"
+    if bound is not None:
+        # volpath is an estimate: its pixels stay below the bound only on average
+        top = img.mean() if name == "volpath" else img.max()
+        slack = 0.1 * bound if name == "volpath" else 0.0
+        assert top <= bound + slack + EPS, f"{case_id}: {top} exceeds the bound {bound}"
+    RESULTS[case_id] = "finite"
+    return "finite", img
+
+
+def cases(items, names=INTEGRATORS, xfails=None):
+    """pytest params (id, builder, integrator, bound, extra) for each item and integrator."""
+    out = []
+    for cid, build, bound, extra in items:
+        for n in names:
+            marks = [xfail(xfails[(cid, n)])] if xfails and (cid, n) in xfails else []
+            out.append(pytest.param(f"{cid}/{n}", build, n, bound, extra, id=f"{cid}-{n}", marks=marks))
+    return out
+
+
+# ---------------------------------------------------------------- 1. stress cases
+
+EXTINCTION = [(f"slab-sigma{s:g}-{m}", (lambda s=s, m=m: slab_scene(s, m)), slab_bound(s, m), {})
+              for s in (0.0, 1e-8, 1e6, FLT_MAX) for m in ("ao", "shadow")]
+EXTINCTION += [(f"grid-sigma{s:g}-{m}", (lambda s=s, m=m: grid_scene(random_grid((5, 6, 7), scale=s), model=m)),
+                1.0 if m == "ao" else sun_factor(2.0), {}) for s in (FLT_MAX,) for m in ("ao", "shadow")]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(EXTINCTION))
+def test_extinction_extremes(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+_TF_OPAQUE = {"kind": "opacity", "values": [0, 60, 255], "alpha": [0.0, 1.0, 1.0], "color": [0.8, 0.8, 0.8]}
+OPACITY_ONE = [(f"engine-alpha1-{m}", (lambda m=m: config_scene("engine", volume={"resample": [16, 16, 8]},
+                                                                  transfer=_TF_OPAQUE, lighting={"model": m})),
+                0.8 * (1.0 if m == "ao" else sun_factor(2.0)), {}) for m in ("ao", "shadow")]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(OPACITY_ONE))
+def test_opacity_one_in_transfer_function(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+def _bad_grid(kind):
+    g = random_grid((4, 5, 6))
+    g[2, 3, 1] = {"nan": np.nan, "inf": np.inf, "neg": -0.5}[kind]  # first bad voxel (x, y, z) = (1, 3, 2)
+    return g
+
+
+BAD_GRIDS = [(f"grid-{k}", (lambda k=k: grid_scene(_bad_grid(k))), 1.0, {}) for k in ("nan", "inf", "neg")]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(BAD_GRIDS, names=PRESETS))
+def test_nan_inf_negative_grid_refused_naming_the_voxel(cid, build, name, bound, extra):
+    """A Mitsuba grid given directly (XML / dict): gaussian_cone refuses it and names the first bad voxel."""
+    outcome, msg = run_case(cid, build, name, bound, **extra)
+    assert outcome == "refused" and "(1, 3, 2)" in msg, msg
+
+
+@pytest.mark.parametrize("kind", ["nan", "inf", "neg"])
+def test_nan_inf_negative_grids_refused_by_scene_dict(kind):
+    """volcone.scene.scene_dict(grids=...) checks caller-given grids before Mitsuba sees them."""
+    from volcone.config import load_config
+    from volcone.scene import scene_dict
+
+    cid = f"scene_dict-{kind}"
+    RESULTS[cid] = "failed"
+    sig = _bad_grid(kind)
+    with pytest.raises(ValueError, match=r"sigma_t.*\(x, y, z\) = \(1, 3, 2\)") as e:
+        scene_dict(load_config("engine"), grids=(sig, np.ones(sig.shape + (3,), np.float32), (1.0, 1.0, 1.0)))
+    assert "finite" in str(e.value)
+    RESULTS[cid] = "refused"
+
+
+_SUN_BUG = ("cone_table: a shadow cone wider than ~55 deg (shadow_split=1) never satisfies r <= 2 sigma, sigma "
+            "doubles to inf and the level cast raises OverflowError inside mi.render")
+ANGLES = [(f"ao-half{a:g}", (lambda a=a: grid_scene(random_grid((5, 6, 7)), ha=a)), 1.0, {})
+          for a in (0.05, 0.5, 89.9)]
+ANGLES += [(f"sun-half{a:g}", (lambda a=a: grid_scene(random_grid((5, 6, 7)), model="shadow", sun_ha=a)),
+            sun_factor(a), {}) for a in (0.0, 1e-3, 60.0, 89.9)]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(
+    ANGLES, xfails={(f"sun-half{a:g}", p): _SUN_BUG for a in (60.0, 89.9) for p in PRESETS}))
+def test_half_angles_near_0_and_90(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+_INF_BUG = ("occlusion_distance/shadow_distance = inf is accepted by the constructor, then cone_table raises "
+            "'length must be a finite number' inside mi.render, without naming the parameter")
+DISTANCES = [(f"{p}{d:g}", (lambda m=m: grid_scene(random_grid((5, 6, 7)), model=m)),
+              1.0 if m == "ao" else sun_factor(2.0), {p: d, "must_name": p})
+             for p, m in (("occlusion_distance", "ao"), ("shadow_distance", "shadow")) for d in (0.0, math.inf)]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(
+    DISTANCES, names=PRESETS, xfails={(f"{q}inf", p): _INF_BUG for q in ("occlusion_distance", "shadow_distance")
+                                      for p in PRESETS}))
+def test_occlusion_distance_zero_and_inf(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+SHAPES = [(f"grid-{x}x{y}x{z}", (lambda x=x, y=y, z=z: grid_scene(random_grid((z, y, x)))), 1.0, {})
+          for x, y, z in ((1, 1, 1), (2, 2, 2), (1, 8, 8), (8, 8, 1), (7, 13, 5), (64, 2, 2), (1, 1, 64))]
+SHAPES += [("box-aspect-16x1x0.06", lambda: grid_scene(random_grid((2, 4, 32)), size=(16.0, 1.0, 0.0625),
+                                                       cam=(0.0, -0.5, 6.0)), 1.0, {})]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(SHAPES, names=PRESETS))
+def test_degenerate_and_odd_volume_shapes(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+ANISO = [("vis_male-16x16x8", lambda: config_scene("vis_male", volume={"resample": [8, 16, 16]}), 1.0, {}),
+         ("engine-spacing-1x1x16", lambda: config_scene("engine", volume={"resample": [16, 16, 8],
+                                                                          "spacing": [1, 1, 16]},
+                                                         lighting={"model": "ao"}), 0.8, {})]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(ANISO, names=PRESETS))
+def test_anisotropic_spacing(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+UNITS = [("box-at-1e5", lambda: grid_scene(random_grid((5, 6, 7)), centre=(1e5, 0, 0)), 1.0, {}),
+         ("box-scaled-1e-3", lambda: grid_scene(random_grid((5, 6, 7)), unit=1e-3), 1.0, {}),
+         ("camera-inside", lambda: grid_scene(random_grid((5, 6, 7)), cam=(0.2, 0.1, 0.3), target=(0, 0, -1),
+                                              fov=90.0), 1.0, {}),
+         ("camera-on-face", lambda: grid_scene(random_grid((5, 6, 7)), cam=(0.0, 0.0, 1.0), target=(0, 0, -1),
+                                               fov=90.0), 1.0, {})]
+
+
+@pytest.mark.parametrize("cid,build,name,bound,extra", cases(UNITS))
+def test_units_position_and_camera_inside(cid, build, name, bound, extra):
+    run_case(cid, build, name, bound, **extra)
+
+
+def grazing_rays():
+    """Rays along faces, edges and face diagonals, through and touching corners, from inside and on faces,
+    axis-aligned (1/0 in the slab test) and nearly so, of the cube [-1, 1]^3: origins, directions (n, 3)."""
+    s2, s3 = 1 / math.sqrt(2), 1 / math.sqrt(3)
+    rays = [((-3, 0, 1), (1, 0, 0)), ((-3, 1, 1), (1, 0, 0)), ((-3, -1, -1), (1, 0, 0)), ((-3, 0.5, -1), (1, 0, 0)),
+            ((0, 2, 1), (s2, -s2, 0)), ((-2, -2, 1), (s2, s2, 0)), ((-3, -3, -3), (s3, s3, s3)),
+            ((3, 3, 3), (-s3, -s3, -s3)), ((1, 1, 1), (-s3, -s3, -s3)), ((1, 1, 1), (s3, s3, s3)),
+            ((-1, -1, -1), (0, 0, 1)), ((0, 0, 1), (0, 0, -1)), ((0, 0, 1), (0, 0, 1)), ((0, 0, 0), (1, 0, 0)),
+            ((1, 0, 0), (0, 1, 0)), ((-3, 1 + 1e-7, 0), (1, 0, 0)), ((-3, 1 - 1e-7, 0), (1, 0, 0)),
+            ((0, 0, 5), (1e-30, 0, -1)), ((0, 0, 5), (0, 0, -1)), ((-1, -1, 5), (0, 0, -1))]
+    o = np.array([r[0] for r in rays], float)
+    d = np.array([r[1] for r in rays], float)
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("model", ["ao", "shadow"])
+@pytest.mark.parametrize("preset", PRESETS)
+def test_rays_grazing_edges_and_corners(preset, model):
+    """integrator.sample on crafted rays: finite and bounded; with the sky visible still <= 1 (AO model)."""
+    import mitsuba as mi
+
+    cid = f"grazing-rays-{model}/{preset}"
+    RESULTS[cid] = "failed"
+    scene = grid_scene(random_grid((5, 6, 7)), model=model)
+    o, d = grazing_rays()
+    for hide in (True, False):
+        integ = mi.load_dict({"type": "gaussian_cone", "preset": preset, "hide_emitters": hide})
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(0, len(o))
+        ray = mi.Ray3f(mi.Point3f(*(mi.Float(o[:, k]) for k in range(3))),
+                       mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))))
+        L = np.array(integ.sample(scene, sampler, ray)[0], np.float64)
+        bound = 1.0 if model == "ao" else sun_factor(2.0)
+        assert np.all(np.isfinite(L)) and L.min() >= 0 and L.max() <= bound + EPS, (hide, L)
+        if not hide and model == "ao":
+            # a ray that touches the box in one edge point sees the sky unattenuated
+            assert L[:, 4] == pytest.approx(1.0, abs=1e-6)
+    RESULTS[cid] = "finite"
+
+
+# ---------------------------------------------------------------- known wrong results at the extremes
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_opaque_slab_is_not_black(preset):
+    """Closed form of an opaque slab (sigma_t -> inf, albedo 1): int e^{-s} e^{-s/cos} ~ 0.49 at 20 deg.
+
+    Measured at 16 spp, sigma_t = 1e6: paper 0.91, improved 0.36, accurate 0.36 (improved was 0.0 before it
+    shaded at the expected scattering depth: the near field then started deeper than the mean free path).
+    """
+    v = render(slab_scene(1e6, "ao"), preset, spp=16).mean()
+    assert 0.25 < v <= 1.0, v
+
+
+@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
+    "sigma_t above ~8.5e37 renders black: albedo = sigma_s / sigma_t, and 1 / sigma_t is a float32 denormal "
+    "that the LLVM backend flushes to zero; take the albedo from the medium or clamp sigma_t first"))
+    for p in ("paper", "accurate")])
+def test_largest_float32_extinction_renders_like_any_opaque_slab(preset):
+    opaque = render(slab_scene(1e30, "ao"), preset, spp=16).mean()
+    biggest = render(slab_scene(FLT_MAX, "ao"), preset, spp=16).mean()
+    assert opaque > 0.25 and biggest == pytest.approx(opaque, rel=0.1), (opaque, biggest)
+
+
+# ---------------------------------------------------------------- 2. properties
+
+
+@HYPO
+@given(seed=st.integers(0, 2**16), extra=st.floats(0.05, 20.0), frac=st.floats(0.1, 1.0),
+       preset=st.sampled_from(["paper", "improved"]), model=st.sampled_from(["ao", "shadow"]))
+def test_adding_absorbing_density_never_brightens(seed, extra, frac, preset, model):
+    """sigma_t -> sigma_t + delta (delta >= 0 absorbs only: sigma_s kept, albedo = sigma_s / sigma_t').
+
+    Pixel by pixel for the presets that light every primary step (the same seed draws the same jitter);
+    nearest-neighbour grids, since the product of two trilinear interpolants is not the interpolant of
+    the products.
+    """
+    rng = np.random.default_rng(seed)
+    sig = random_grid((5, 6, 7), seed)
+    albedo = rng.uniform(0.2, 1.0, sig.shape).astype(np.float32)
+    add = (extra * rng.random(sig.shape) * (rng.random(sig.shape) < frac)).astype(np.float32)
+    sig2 = sig + add
+    albedo2 = (albedo * sig / np.maximum(sig2, 1e-30)).astype(np.float32)
+    a = render(grid_scene(sig, albedo, model, filter_type="nearest"), preset, seed=7)
+    b = render(grid_scene(sig2, albedo2, model, filter_type="nearest"), preset, seed=7)
+    assert np.all(b <= a + 1e-5 + 1e-5 * a), float(np.max(b - a))
+
+
+#: measured largest per-pixel increase over d in (0, 4]: paper 0, improved 6e-4, accurate 2.3e-3 (the near
+#: field is clipped to the cone length, which moves its steps and the first Gaussian sample)
+MONOTONE_TOL = 5e-3
+
+
+@HYPO
+@given(d1=st.floats(1e-3, 4.0), r=st.floats(1.0, 4.0), preset=st.sampled_from(PRESETS))
+def test_ao_never_increases_with_the_occlusion_distance(d1, r, preset):
+    scene = grid_scene(random_grid((5, 6, 7)))
+    near = render(scene, preset, seed=3, occlusion_distance=d1)
+    far = render(scene, preset, seed=3, occlusion_distance=min(d1 * r, 4.0))
+    edge = render(scene, preset, seed=3)  # negative default: to the box edge (diagonal 3.46)
+    assert np.all(far <= near + MONOTONE_TOL), float(np.max(far - near))
+    assert np.all(edge <= far + MONOTONE_TOL), float(np.max(edge - far))
+
+
+@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
+    "occlusion_distance = 0 drops the AO term (no cone table is built), so the image is black instead of "
+    "AO = 1 (nothing occludes): 1 - T_eye; the same for shadow_distance = 0")) for p in PRESETS])
+def test_zero_occlusion_distance_means_no_occlusion(preset):
+    scene = grid_scene(random_grid((5, 6, 7)))
+    zero = render(scene, preset, seed=3, occlusion_distance=0.0)
+    tiny = render(scene, preset, seed=3, occlusion_distance=1e-4)
+    assert tiny.max() > 0.1 and np.all(zero >= tiny - MONOTONE_TOL)
+
+
+@pytest.mark.parametrize("name", INTEGRATORS)
+def test_fixed_seed_gives_the_same_image_twice(name):
+    """Fresh integrator objects and a freshly loaded scene: bitwise equal; another seed differs."""
+    a = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=11)
+    b = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=11)
+    c = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=12)
+    np.testing.assert_array_equal(a, b)
+    assert np.all(np.isfinite(a)) and a.max() > 0
+    assert not np.array_equal(a, c)
+
+
+# -- thin cones: the limit theta -> 0 in a smooth medium
+
+LIM_D, LIM_W, LIM_NZ = 100.0, 200.0, 32  # slab thickness, lateral half-width (world units), voxels along z
+
+
+def _limit_profile():
+    zc = (np.arange(LIM_NZ) + 0.5) / LIM_NZ
+    return (0.01 + 0.04 * np.sin(np.pi * zc) ** 2).astype(np.float32)  # per world unit, smooth along z only
+
+
+def limit_scene(half_angle, res=8):
+    """sigma(z) smooth, constant laterally; an orthographic camera looks down -z at the centre."""
+    import mitsuba as mi
+
+    T = _T()
+    sig = np.ascontiguousarray(np.broadcast_to(_limit_profile()[:, None, None], (LIM_NZ, 2, 2)))
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0, 0, LIM_D], target=[0, 0, 0], up=[0, 1, 0]) @ T().scale([5, 5, 1]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent"}},
+        "box": {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().scale([LIM_W, LIM_W, LIM_D / 2]),
+                "interior": {"type": "heterogeneous", "albedo": 1.0,
+                             "phase": {"type": "cone_phase", "half_angle": half_angle},
+                             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(sig[..., None]),
+                                         "to_world": T().translate([-LIM_W, -LIM_W, -LIM_D / 2])
+                                         @ T().scale([2 * LIM_W, 2 * LIM_W, LIM_D])}}},
+        "sky": {"type": "constant", "radiance": 1.0}})
+
+
+def ray_marched_limit() -> float:
+    """theta -> 0: the AO cone toward the eye becomes the primary ray itself, so I_0 = int sigma_s T(s)^2 ds.
+
+    sigma(z) is the gridvolume's linear interpolation between voxel centres (clamped at the ends).
+    """
+    prof = _limit_profile().astype(np.float64)
+    z = np.linspace(0.0, 1.0, 200001)  # local z of the box, camera side at 1
+    u = np.clip(z * LIM_NZ - 0.5, 0, LIM_NZ - 1)
+    i0 = np.floor(u).astype(int)
+    i1 = np.minimum(i0 + 1, LIM_NZ - 1)
+    sig = prof[i0] * (1 - (u - i0)) + prof[i1] * (u - i0)
+    s, sig = (1 - z)[::-1] * LIM_D, sig[::-1]
+    tau = np.concatenate([[0.0], np.cumsum(0.5 * (sig[1:] + sig[:-1]) * np.diff(s))])
+    return float(np.trapezoid(sig * np.exp(-2 * tau), s))
+
+
+#: measured (8x8, 32 spp) ratio to I_0 at 20, 5, 1, 0.5 deg: paper 1.20, 1.083, 1.036, 1.034 (4/pi-amplitude
+#: and level-0 blur remain); improved 1.022, 1.000, 1.000, 1.000; accurate 0.984, 1.003, 1.003, 1.003
+LIMIT_TOL = {"paper": 0.05, "improved": 0.005, "accurate": 0.01}
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_thin_cones_approach_the_ray_marched_transmittance(preset):
+    i0 = ray_marched_limit()
+    ratios = {ha: render(limit_scene(ha), preset, spp=32).mean() / i0 for ha in (20.0, 5.0, 1.0, 0.5)}
+    print(f"\nhalf-angle limit, {preset}: I/I_0 = " + ", ".join(f"{ha:g} deg {r:.4f}" for ha, r in ratios.items()))
+    assert abs(ratios[0.5] - 1) < LIMIT_TOL[preset]
+    assert abs(ratios[0.5] - ratios[1.0]) < 0.005  # converged
+    assert abs(ratios[0.5] - 1) <= abs(ratios[20.0] - 1) + 0.005  # and approached, not left
+
+
+@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
+    "cone_phase half-angles below ~0.3 deg: scene_lighting.ambient_lobes probes the phase function at "
+    "theta +- 1e-3 theta, which float32 cannot resolve, finds no jump, sets cone_weight = 0 and drops "
+    "the AO cone (the image tends to black); read the lobe weight from the plugin instead")) for p in PRESETS])
+def test_very_thin_cones_keep_the_limit(preset):
+    ratio = render(limit_scene(0.1), preset, spp=32).mean() / ray_marched_limit()
+    assert abs(ratio - 1) < LIMIT_TOL[preset] + 0.01, ratio
+
+
+# -- units and position
+
+
+def _same_image(a, b, rel=3e-3, atol=0.01):
+    assert np.all(np.isfinite(b)) and abs(b.mean() / a.mean() - 1) < rel and np.max(np.abs(a - b)) < atol, \
+        (a.mean(), b.mean(), float(np.max(np.abs(a - b))))
+
+
+_PAPER_UNITS = ("paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), so changing "
+                "the units changes the image (measured: -5.5 % at x1e3, +13.5 % (AO) / +16.5 % (shadow) at "
+                "x1e-3); filter the opacity of one base voxel, 1 - exp(-sigma_t v0), instead")
+
+
+@pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
+@pytest.mark.parametrize("preset", [pytest.param("paper", marks=xfail(_PAPER_UNITS)), "improved", "accurate"])
+def test_image_does_not_depend_on_the_units(preset, unit, model):
+    """Box x unit, extinction / unit, camera and clip planes x unit: the same image (measured <= 1.4e-3)."""
+    sig = random_grid((5, 6, 7))
+    a = render(grid_scene(sig, model=model, res=16), preset, spp=4)
+    b = render(grid_scene(sig, model=model, res=16, unit=unit), preset, spp=4)
+    _same_image(a, b)
+
+
+@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
+    "a unit box moved to x = 1e5 is refused: check_grid_alignment probes the grid at float32 positions "
+    "(ulp 0.008 at 1e5) against exact voxel centres and reports 'grid does not map onto its box'; probe in "
+    "box-relative coordinates or scale the tolerance by the position error")) for p in PRESETS])
+def test_image_does_not_depend_on_the_position(preset):
+    sig = random_grid((5, 6, 7))
+    a = render(grid_scene(sig, res=16), preset, spp=4)
+    b = render(grid_scene(sig, res=16, centre=(1e5, 0.0, 0.0)), preset, spp=4)
+    _same_image(a, b, rel=0.01, atol=0.05)
+
+
+# ---------------------------------------------------------------- 4. counts
+
+
+def test_zz_summary():
+    """Runs last (file order): prints the counts of the stress cases that ran in this session."""
+    n = len(RESULTS)
+    refused = sum(v == "refused" for v in RESULTS.values())
+    finite = sum(v == "finite" for v in RESULTS.values())
+    failed = sorted(k for k, v in RESULTS.items() if v == "failed")
+    print(f"\nstress: {n} cases, {refused} refused cleanly, {finite} rendered finite"
+          + (f"; {len(failed)} failed (known bugs, xfail): {', '.join(failed)}" if failed else ""))
+    assert n == 0 or refused + finite + len(failed) == n
