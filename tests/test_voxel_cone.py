@@ -152,7 +152,7 @@ def test_refusals_name_the_plugin():
 
 @pytest.mark.parametrize("params,word", [({"mipmap": "sat"}, "mipmap"), ({"step_factor": 0.0}, "step_factor"),
                                          ({"mip_resolution": 1}, "mip_resolution"), ({"min_step": -1.0}, "min_step"),
-                                         ({"shade_at": "x"}, "shade_at"), ({"hide_emitters": 2}, "hide_emitters")])
+                                         ({"shade_at": "x"}, "shade_at"), ({"cone_termination": -0.5}, "cone_termination")])
 def test_bad_parameters_name_the_parameter(params, word):
     import mitsuba as mi
 
