@@ -24,8 +24,9 @@ from .scene_lighting import (UnsupportedSceneError, ambient_lobes, check_grid_al
                              scene_lights)
 
 #: Where a primary step is shaded: its centre (``gaussian_cone``'s paper/improved presets), the expected
-#: scattering depth inside it (its accurate preset), or a depth drawn from the step's own scattering
-#: distribution (unbiased for a step of constant extinction: what a Monte Carlo reference needs).
+#: scattering depth inside it (its accurate preset), or a point drawn from the step's own scattering
+#: density with the extinction linear across the step (what a Monte Carlo reference needs; see
+#: :func:`primary_march`).
 SHADE_AT = ("centre", "expected", "sampled")
 
 

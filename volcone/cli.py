@@ -300,8 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .orbit import add_parser as add_orbit
     from .reference.bench import add_parser as add_bench
     from .reference.evaluate import add_parser as add_eval
+    from .reference.paper_figures import add_parser as add_figures
 
     add_eval(sub)
+    add_figures(sub)
     add_bench(sub)
     add_orbit(sub)
     return p
