@@ -164,15 +164,16 @@ def _one_minus_exp(x):
 
 
 def primary_march(b: SceneSetup, sampler, ray, active, inscattered, *, termination: float, hide_emitters: bool,
-                  shade_at: str = "centre"):
+                  shade_at: str = "centre", max_step_depth: float = math.inf):
     """``gaussian_cone``'s ``shading="steps"`` march: L = sum_k T_k (1 - e^{-tau_k}) albedo_k S(x_k).
 
-    Steps [a_k, a_k + h_k] tile [t0, t1] of the box: a first one of u * ``b.step`` (u from the sampler),
-    then full steps, the last one clipped. (``gaussian_cone`` centres its steps at t0 + (u + k) h, so for u
-    > 1/2 its first step begins inside the box and (u - 1/2) h of medium is skipped: up to -20 % on a
-    dense slab.) The march stops once T < ``termination``. ``inscattered(p, wi, active, sampler)`` is the
-    radiance scattered toward wi per unit albedo at the shading point x_k; the sampler is part of the loop
-    state, so it may draw from it. The environment seen through the box is added unless ``hide_emitters``.
+    Steps of ``b.step`` from a jittered grid tile [t0, t1] of the box (the first ends at t0 + u h, u from
+    the sampler). With a finite ``max_step_depth`` a step is shortened so that its optical depth stays
+    below that value (sigma_t probed at its start and middle, as ``gaussian_cone`` does), and the next
+    step continues toward the same grid point. The march stops once T < ``termination``.
+    ``inscattered(p, wi, active, sampler)`` is the radiance scattered toward wi per unit albedo at the
+    shading point x_k; the sampler is part of the loop state, so it may draw from it. The environment seen
+    through the box is added unless ``hide_emitters``.
 
     ``shade_at`` (:data:`SHADE_AT`): ``centre`` and ``expected`` read sigma_t and albedo at the step centre
     (tau_k = sigma_t h_k) and light the centre or the mean scattering depth of that constant-extinction
@@ -188,16 +189,25 @@ def primary_march(b: SceneSetup, sampler, ray, active, inscattered, *, terminati
     t0 = dr.maximum(t0, 0.0)
     active = mi.Bool(active) & hit & (t1 > t0)
     h = b.step
-    # steps [a, e]: a first partial one of u h from the entry point, then full ones; none skips medium
+    h_min = 1e-3 * h
+    adaptive = math.isfinite(max_step_depth)
+    kappa = float(max_step_depth) if adaptive else 1.0
     first = t0 + sampler.next_1d(active) * h
     wi = -ray.d
     sampled = shade_at == "sampled"
 
-    def cond(a, e, sig_a, T, L, sampler):
+    def cond(a, grid, sig_a, T, L, sampler):
         return active & (a < t1) & (T > termination)
 
-    def body(a, e, sig_a, T, L, sampler):
-        e = dr.minimum(e, t1)
+    def body(a, grid, sig_a, T, L, sampler):
+        end = dr.minimum(grid, t1)
+        seg = end - a
+        if adaptive:
+            s0 = sig_a if sampled else _coefficients(b, ray(a), active)[1]
+            seg = dr.minimum(seg, kappa / dr.maximum(s0, 1e-30))
+            seg = dr.minimum(seg, kappa / dr.maximum(_coefficients(b, ray(a + 0.5 * seg), active)[1], 1e-30))
+            seg = dr.maximum(seg, dr.minimum(h_min, end - a))
+        e = dr.select(seg >= end - a, end, a + seg)
         seg = e - a
         if sampled:
             sig_b = _coefficients(b, ray(e), active)[1]
@@ -227,11 +237,12 @@ def primary_march(b: SceneSetup, sampler, ray, active, inscattered, *, terminati
         lit &= dr.max(albedo) > 0
         S = inscattered(p_shade, wi, lit, sampler)
         L = L + dr.select(lit, T * one_minus * albedo * S, 0.0)
-        return e, e + h, sig_b, T * dr.exp(-tau), L, sampler
+        grid = dr.select(e >= grid, grid + h, grid)
+        return e, grid, sig_b, T * dr.exp(-tau), L, sampler
 
     sig0 = _coefficients(b, ray(t0), active)[1] if sampled else mi.Float(0.0)
     _, _, _, T, L, _ = dr.while_loop((t0, first, sig0, mi.Float(1.0), mi.Color3f(0.0), sampler), cond, body,
-                                     labels=("a", "e", "sig_a", "T", "L", "sampler"), label="primary")
+                                     labels=("a", "grid", "sig_a", "T", "L", "sampler"), label="primary")
     if b.env is not None and not hide_emitters:
         L += dr.select(hit, T, 1.0) * env_radiance(b, ray.d, mi.Bool(True))
     return L

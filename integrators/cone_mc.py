@@ -43,11 +43,16 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
      * - termination
        - |float|
        - The primary march stops once the transmittance from the eye falls below this. (Default: 0.01)
+     * - max_step_depth
+       - |float|
+       - Shorten a primary step so that its optical depth stays below this (as ``gaussian_cone``'s
+         improved preset); ``inf``: fixed steps. (Default: 0.5)
      * - shade_at
        - |string|
-       - Where a primary step is lit: ``centre`` (``gaussian_cone``'s paper/improved presets),
-         ``expected`` (mean scattering depth in the step) or ``sampled`` (a depth drawn from the step's own
-         scattering distribution: the estimate then converges to ``volpath``). (Default: ``sampled``)
+       - Where a primary step is lit: ``centre`` (``gaussian_cone``'s paper preset), ``expected`` (the
+         mean scattering depth in the step: its improved preset) or ``sampled`` (a point drawn from the
+         step's own scattering density, extinction linear across the step: the estimate then converges
+         to ``volpath``). (Default: ``sampled``)
      * - sphere_cones
        - |int|
        - Strata (equal-area bands about the eye direction) of the rays that integrate the isotropic / hg
@@ -75,8 +80,11 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
 
     The paper's ground truth draws theta and phi uniformly instead (not uniform in solid angle, METHOD
     2.4); here the estimate is unbiased for the cone integral, so with ``shade_at = sampled`` it converges
-    to ``volpath`` (``max_depth = 2``) as ``rays``, spp and 1 / ``step_size`` grow. Cost: ``rays`` ray marches
-    per cone and lit primary step.
+    to ``volpath`` (``max_depth = 2``) as ``rays``, spp, 1 / ``ray_step`` and 1 / ``step_size`` grow. What
+    remains at finite steps is quadrature: exp(-tau) of a jittered midpoint estimate of tau is biased
+    upward where a step crosses a thin dense layer (measured +5 % on an 8x downsampled opaque head at the
+    default 0.5 voxel steps, within 1 % at 0.1). Cost: ``rays`` ray marches per cone and lit primary step
+    (``sphere_cones`` x ``rays`` for the sphere part).
     """
 
     def __init__(self, props: mi.Properties):
@@ -89,6 +97,7 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
         self.shadow_distance = p.float("shadow_distance", -1.0)
         self.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
         self.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
+        self.max_step_depth = p.float("max_step_depth", 0.5, lo=1e-3, hi=math.inf)
         self.shade_at = p.choice("shade_at", "sampled", SHADE_AT)
         self.sphere_cones = p.int("sphere_cones", 8, lo=1, hi=64)
         self.hide_emitters = p.bool("hide_emitters", False)
@@ -210,7 +219,8 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         b = self._prepare(scene)
         L = primary_march(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit, smp),
-                          termination=self.termination, hide_emitters=self.hide_emitters, shade_at=self.shade_at)
+                          termination=self.termination, hide_emitters=self.hide_emitters, shade_at=self.shade_at,
+                          max_step_depth=self.max_step_depth)
         return L, mi.Bool(True), []
 
     def aov_names(self):

@@ -87,10 +87,15 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
      * - termination
        - |float|
        - The primary march stops once the transmittance from the eye falls below this. (Default: 0.01)
+     * - max_step_depth
+       - |float|
+       - Shorten a primary step so that its optical depth stays below this (as ``gaussian_cone``'s
+         improved preset); ``inf``: fixed steps. (Default: 0.5)
      * - shade_at
        - |string|
-       - Where a primary step is lit: ``centre`` (as ``gaussian_cone``'s paper/improved presets),
-         ``expected`` or ``sampled`` (see ``cone_mc``). (Default: ``centre``)
+       - Where a primary step is lit: ``centre`` (``gaussian_cone``'s paper preset), ``expected`` (the
+         mean scattering depth in the step: its improved preset) or ``sampled`` (see ``cone_mc``).
+         (Default: ``expected``)
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
@@ -143,7 +148,8 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
         self.shadow_distance = p.float("shadow_distance", -1.0)
         self.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
         self.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
-        self.shade_at = p.choice("shade_at", "centre", SHADE_AT)
+        self.max_step_depth = p.float("max_step_depth", 0.5, lo=1e-3, hi=math.inf)
+        self.shade_at = p.choice("shade_at", "expected", SHADE_AT)
         self.sphere_cones = p.int("sphere_cones", 8, lo=2, hi=64)
         self.hide_emitters = p.bool("hide_emitters", False)
         self._cache_key, self._setup = None, None
@@ -274,7 +280,8 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
             return inscattered_by_cones(b, p, wi, lit, lambda *a: self._cone_T(b, *a))
 
         L = primary_march(b, sampler, ray, active, inscattered, termination=self.termination,
-                          hide_emitters=self.hide_emitters, shade_at=self.shade_at)
+                          hide_emitters=self.hide_emitters, shade_at=self.shade_at,
+                          max_step_depth=self.max_step_depth)
         return L, mi.Bool(True), []
 
     def aov_names(self):

@@ -78,14 +78,16 @@ def test_slab_shadow_cone_light_and_directional(tau):
 
 
 @pytest.mark.parametrize("tau", [0.2, 1.0])
-def test_slab_blendphase_sphere_rays(tau):
-    """blendphase(cone_phase, isotropic) under a sky: the cone lobe plus the sphere-stratified residual."""
-    w = 0.6  # weight of the isotropic lobe
-    phase = {"type": "blendphase", "weight": w, "phase_0": {"type": "cone_phase", "half_angle": 20.0},
-             "phase_1": {"type": "isotropic"}}
+@pytest.mark.parametrize("w", [0.6, 1.0])
+def test_slab_sphere_rays_isotropic_and_blendphase(tau, w):
+    """Under a sky: the sphere-stratified rays for the isotropic part (w = 1: a plain isotropic phase), plus
+    the cone lobe for blendphase(cone_phase, isotropic) of isotropic weight w."""
+    phase = {"type": "isotropic"} if w == 1.0 else {
+        "type": "blendphase", "weight": w, "phase_0": {"type": "cone_phase", "half_angle": 20.0},
+        "phase_1": {"type": "isotropic"}}
     scene = _slab_dict(tau, 10.0, phase, {"sky": {"type": "constant", "radiance": 1.0}})
     cf = w * _slab_isotropic_ambient(tau, 10.0, 0.8) + (1 - w) * slab_ao_closed_form(tau, 10.0, 0.8, 20.0)
-    _assert_mean_close(_render(scene, spp=8, rays=8, hide_emitters=True), cf, 0.01, f"blendphase slab tau={tau}")
+    _assert_mean_close(_render(scene, spp=8, rays=8, hide_emitters=True), cf, 0.01, f"w={w} slab tau={tau}")
 
 
 def test_empty_medium_gives_exactly_the_background():
@@ -97,10 +99,11 @@ def test_empty_medium_gives_exactly_the_background():
 def test_converges_to_volpath_on_a_real_volume():
     """vis_male (opaque bone, AO), 8x downsampled, 16x16, against volpath (max_depth 2, 2 seeds x 64 spp).
 
-    Measured (noise-corrected relative RMSE; against this small reference / a 2048 spp one): rays 4 at
-    4 spp 0.47-0.53; defaults (16 rays, 0.5 voxel steps) at 16 spp 0.22-0.30, mean +6 % (the 0.5 voxel
-    ray and primary steps on a volume of ~18 optical depths per step); 0.1 voxel steps at 16 spp 0.11-0.17
-    (0.08-0.09 at 32 spp, mean within 1 %). Thresholds: the largest measured value x 1.3.
+    Measured (noise-corrected relative RMSE against this small reference, 3 reference seeds; against a
+    2048 spp one in brackets): rays 4 at 4 spp 0.40-0.45 (0.38-0.43); defaults (16 rays, 0.5 voxel ray
+    and primary steps, max_step_depth 0.5) at 16 spp 0.20-0.26 (0.19-0.23, mean +5 %: the 0.5 voxel ray
+    steps through ~18 optical depths per step); 0.1 voxel steps at 16 spp 0.11-0.16 (0.14-0.15; 0.08-0.09
+    at 32 spp, mean within 1 %). Thresholds: the largest measured value x 1.3.
     """
     import mitsuba as mi
 
@@ -126,8 +129,8 @@ def test_converges_to_volpath_on_a_real_volume():
     print(f"cone_mc vs volpath, rel RMSE (noise-corrected): rays 4 @ 4 spp {coarse:.3f}, defaults @ 16 spp "
           f"{default:.3f}, 0.1 voxel steps @ 16 spp {fine:.3f}")
     assert fine < default < coarse
-    assert default < 0.39
-    assert fine < 0.22
+    assert default < 0.34
+    assert fine < 0.21
 
 
 def test_same_seed_same_image_and_finite_on_a_mixed_scene():

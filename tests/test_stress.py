@@ -388,8 +388,9 @@ def test_opaque_slab_is_not_black(preset):
 @pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
     "sigma_t above ~8.5e37 renders black: albedo = sigma_s / sigma_t, and 1 / sigma_t is a float32 denormal "
     "that the LLVM backend flushes to zero; take the albedo from the medium or clamp sigma_t first"))
-    for p in ("paper", "accurate")])
+    for p in PRESETS])
 def test_largest_float32_extinction_renders_like_any_opaque_slab(preset):
+    """Measured (16 spp): 1e30 and 1e37 give paper 0.91, improved 0.35, accurate 0.35; 1e38 and FLT_MAX 0."""
     opaque = render(slab_scene(1e30, "ao"), preset, spp=16).mean()
     biggest = render(slab_scene(FLT_MAX, "ao"), preset, spp=16).mean()
     assert opaque > 0.25 and biggest == pytest.approx(opaque, rel=0.1), (opaque, biggest)
@@ -419,9 +420,9 @@ def test_adding_absorbing_density_never_brightens(seed, extra, frac, preset, mod
     assert np.all(b <= a + 1e-5 + 1e-5 * a), float(np.max(b - a))
 
 
-#: measured largest per-pixel increase over d in (0, 4]: paper 0, improved 6e-4, accurate 2.3e-3 (the near
-#: field is clipped to the cone length, which moves its steps and the first Gaussian sample)
-MONOTONE_TOL = 5e-3
+#: measured largest per-pixel increase over 16 distances in (0, 4]: paper 6e-8, improved 2.3e-4, accurate 6.4e-4
+#: (the near field is clipped to the cone length, which moves its steps and the first Gaussian sample)
+MONOTONE_TOL = 2e-3
 
 
 @HYPO
@@ -503,8 +504,9 @@ def ray_marched_limit() -> float:
     return float(np.trapezoid(sig * np.exp(-2 * tau), s))
 
 
-#: measured (8x8, 32 spp) ratio to I_0 at 20, 5, 1, 0.5 deg: paper 1.20, 1.083, 1.036, 1.034 (4/pi-amplitude
-#: and level-0 blur remain); improved 1.022, 1.000, 1.000, 1.000; accurate 0.984, 1.003, 1.003, 1.003
+#: measured (8x8, 32 spp) ratio to I_0 at 20, 5, 1, 0.5 deg: paper 1.202, 1.083, 1.036, 1.034 (the 4/pi
+#: amplitude and the level-0 blur remain); improved 1.020, 1.000, 1.000, 1.000 (the near field covers the
+#: whole thin cone: exactly the ray march); accurate 0.982, 1.003, 1.003, 1.003 (its sampling noise)
 LIMIT_TOL = {"paper": 0.05, "improved": 0.005, "accurate": 0.01}
 
 
@@ -536,14 +538,18 @@ def _same_image(a, b, rel=3e-3, atol=0.01):
 
 
 _PAPER_UNITS = ("paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), so changing "
-                "the units changes the image (measured: -5.5 % at x1e3, +13.5 % (AO) / +16.5 % (shadow) at "
-                "x1e-3); filter the opacity of one base voxel, 1 - exp(-sigma_t v0), instead")
+                "the units changes the image (measured mean: +13.4 % (AO) / +15.5 % (shadow) at x1e-3, "
+                "-5.7 % / -6.6 % at x1e3); filter the opacity of one base voxel, 1 - exp(-sigma_t v0), instead")
 
 
 @pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
 @pytest.mark.parametrize("preset", [pytest.param("paper", marks=xfail(_PAPER_UNITS)), "improved", "accurate"])
 def test_image_does_not_depend_on_the_units(preset, unit, model):
-    """Box x unit, extinction / unit, camera and clip planes x unit: the same image (measured <= 1.4e-3)."""
+    """Box x unit, extinction / unit, camera and clip planes x unit: the same image.
+
+    Measured mean change: improved <= 8.8e-4 (AO; its opacity pyramid is slightly unit dependent too),
+    accurate <= 3e-7.
+    """
     sig = random_grid((5, 6, 7))
     a = render(grid_scene(sig, model=model, res=16), preset, spp=4)
     b = render(grid_scene(sig, model=model, res=16, unit=unit), preset, spp=4)

@@ -78,15 +78,16 @@ def test_empty_medium_gives_exactly_the_background():
 
 
 # Homogeneous slab, AO cone of 20 deg toward the eye, level-0 voxels of 2 world units (mip_resolution=200
-# on the 400-wide slab), so that the cones reach mip levels 2-4. Measured ratio to the closed form
-# (shade_at=centre): opacity 1.06 (tau 0.2, d 10), 1.32 (0.05, 40), 1.20 (0.1, 40), 1.03 (0.05, 40, 5 deg);
-# extinction 1.014, 1.016, 0.946, 0.977. Opacity averaging leaks light in uniform media (a coarse voxel
-# keeps the opacity of one level-0 voxel: extinction / 2^level); extinction averaging is exact there and
-# differs only by tracing the axis instead of the cone and by the step quadrature.
+# on the 400-wide slab), so that the cones reach mip levels 2-4. Measured ratio to the closed form (default
+# primary march: steps of at most 0.5 optical depth shaded at the expected depth): opacity 1.075 (tau 0.2,
+# d 10), 1.324 (0.05, 40), 1.251 (0.1, 40), 1.041 (0.05, 40, 5 deg); extinction 1.030, 1.032, 1.016, 0.993.
+# Opacity averaging leaks light in uniform media (a coarse voxel keeps the opacity of one level-0 voxel:
+# extinction / 2^level); extinction averaging is exact there and differs only by tracing the axis instead
+# of the cone and by the step quadrature.
 SLAB_CASES = [  # tau, thickness, half-angle, (lo, hi) for opacity, (lo, hi) for extinction
-    (0.2, 10.0, 20.0, (1.02, 1.12), (0.96, 1.05)),
-    (0.05, 40.0, 20.0, (1.22, 1.45), (0.96, 1.06)),
-    (0.1, 40.0, 20.0, (1.10, 1.32), (0.90, 1.03)),
+    (0.2, 10.0, 20.0, (1.03, 1.13), (0.97, 1.07)),
+    (0.05, 40.0, 20.0, (1.22, 1.45), (0.97, 1.07)),
+    (0.1, 40.0, 20.0, (1.15, 1.36), (0.96, 1.06)),
 ]
 
 
@@ -109,15 +110,16 @@ def test_opacity_leak_grows_with_the_number_of_levels():
     assert v[0] < v[1] < v[2]
 
 
-@pytest.mark.parametrize("tau", [0.05, 0.2])
+@pytest.mark.parametrize("tau", [0.05, 0.2, 1.0])
 def test_homogeneous_slab_shadow(tau):
-    """A 2-degree sun stays on levels 0-1: both modes are the closed form up to the 1-voxel step and the
-    primary march (measured 0.999 and 0.976; the primary centre shading gives the dense case's 0.73)."""
+    """A 2-degree sun stays on levels 0-1: both modes are the closed form up to the 1-voxel cone step and
+    the primary march (measured 0.9998, 0.992, 0.991; with fixed steps shaded at their centre, as
+    gaussian_cone's paper preset, the dense slab gives 0.73)."""
     cf = slab_shadow_closed_form(tau, 10.0, 0.8)
     scene = slab_scene(tau, 10.0, 0.8, "shadow", res=2)
     for mode in ("opacity", "extinction"):
         r = centre_value(_render(scene, spp=4, mipmap=mode, hide_emitters=True)) / cf
-        assert abs(r - 1) < 0.04, (mode, r)
+        assert abs(r - 1) < 0.03, (mode, r)
 
 
 def test_dense_slab_shadow_with_sampled_shading():
