@@ -271,8 +271,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         b.occ = b.occ if self.empty_space_block else None
 
         diag = grid.diagonal
-        b.L_ao = self.occlusion_distance if self.occlusion_distance >= 0 else diag
-        b.L_sh = self.shadow_distance if self.shadow_distance >= 0 else diag
+        # nothing occludes beyond the box: a longer cone than its diagonal traces nothing more
+        b.L_ao = min(self.occlusion_distance, diag) if self.occlusion_distance >= 0 else diag
+        b.L_sh = min(self.shadow_distance, diag) if self.shadow_distance >= 0 else diag
         lob = b.lobes
         wanted = []
         if lob is not None and lob.cone_weight > 0 and b.L_ao > 0:

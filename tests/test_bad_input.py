@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import math
 import os
 import re
 import signal
@@ -166,7 +165,8 @@ def test_negative_raw_values_are_data_not_errors(tmp_path):
     np.testing.assert_array_equal(vol.data, a)
     from volcone.transfer import TransferFunction
 
-    sig, alb = TransferFunction.from_dict({"values": [-60, 0, 60], "extinction": [0, 1, 2], "color": [1, 1, 1]}).apply(vol)
+    tf = TransferFunction.from_dict({"values": [-60, 0, 60], "extinction": [0, 1, 2], "color": [1, 1, 1]})
+    sig, _ = tf.apply(vol)
     assert sig.min() == 0 and sig.max() == pytest.approx(1 + 59 / 60, rel=1e-6)
 
 
@@ -197,7 +197,8 @@ CONFIG_CASES = [  # (TOML text, what the message must say after the file name)
     (ENGINE + "[camera]\nfov = nan", "[camera] fov: expected a finite number, got nan"),
     (ENGINE + "[camera]\nresolution = [16.5, 16]", "[camera] resolution: expected [width, height], integers"),
     (ENGINE + "[camera]\nzoom = 2", "unknown key(s) ['zoom'] in [camera]; accepted"),
-    (ENGINE + "[lighting]\nao_half_angle = 90.0", "[lighting] ao_half_angle: 90.0 is outside the accepted range (0, 90)"),
+    (ENGINE + "[lighting]\nao_half_angle = 90.0",
+     "[lighting] ao_half_angle: 90.0 is outside the accepted range (0, 90)"),
     (ENGINE + "[lighting]\nsun_half_angle = -1.0", "[lighting] sun_half_angle: -1.0 is outside the accepted range"),
     (ENGINE + '[lighting]\nmodel = "sun"', "[lighting] model: 'sun'; accepted: ['ao', 'shadow', 'both']"),
     (ENGINE + "[lighting]\nsun_direction = [0, 0, 0]", "[lighting] sun_direction: must not be the zero vector"),
