@@ -218,11 +218,15 @@ def _place_samples(theta_rad, split, length, sigma0, initial_step, d_sigma, r_si
     state = 1
     samples: list[tuple[float, float, int, float]] = []
 
+    # a wide unsplit cone (tan theta > 1.6) never satisfies r <= 2 sigma as sigma doubles; once a Gaussian
+    # is wider than the whole cone length it is accepted as it is
+    sigma_cap = 2.0 * max(length, sigma0)
+
     def try_add(p: float, s: float) -> bool:
         nonlocal state
         while True:
             r = p * tans[state]
-            if r <= r_sigma * s:
+            if r <= r_sigma * s or s >= sigma_cap:
                 samples.append((p, s, state, r))
                 return True
             nxt = {1: 3, 3: 7}.get(state)

@@ -149,8 +149,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         pre = PRESETS[self.preset]
         self.split = self._int(props, "split", 3, (1, 3, 7))
         self.shadow_split = self._int(props, "shadow_split", 1, (1, 3, 7))
-        self.occlusion_distance = self._float(props, "occlusion_distance", -1.0)
-        self.shadow_distance = self._float(props, "shadow_distance", -1.0)
+        # a finite length, or negative for "to the edge of the box" (infinity is refused: use -1)
+        self.occlusion_distance = self._float(props, "occlusion_distance", -1.0, hi=1e30)
+        self.shadow_distance = self._float(props, "shadow_distance", -1.0, hi=1e30)
         self.step_size = self._float(props, "step_size", 0.5, lo=1e-3, hi=64)
         self.termination = self._float(props, "termination", pre["termination"], lo=0.0, hi=1.0)
         self.pyramid_resolution = self._int(props, "pyramid_resolution", 0)
@@ -263,7 +264,11 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             world = np.subtract(grid.box_max, grid.box_min)
             base_voxel = (float(world.max()) / self.pyramid_resolution if self.pyramid_resolution
                           else float(min(grid.spacing_xyz)))
-            pyr = build_pyramid(grid.sigma_t, grid.spacing_xyz, base_voxel=base_voxel, mode=self.pyramid_mode)
+            # the paper filters the opacity of one world unit (its TF alpha is per unit length), which makes
+            # the image depend on the scene's units; the other presets filter the opacity of one base voxel
+            # (the same for unit-spacing data, and independent of the units)
+            pyr = build_pyramid(grid.sigma_t, grid.spacing_xyz, base_voxel=base_voxel, mode=self.pyramid_mode,
+                                opacity_length=1.0 if self.preset == "paper" else base_voxel)
             occ = Occupancy(grid.sigma_t, b.box, self.empty_space_block) if self.empty_space_block else None
             return DevicePyramid(pyr, b.box), occ
 
@@ -309,6 +314,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         cache = self._cached("light_cache_grid", cache_key, lambda: LightCache(b.box, self.light_cache))
         occupied = self._occupied(b, cache.points)
         suns = [i for i in range(len(b.suns)) if f"sun{i}" in b.tables.specs]
+        b.cached_suns = suns
         if suns:
             def build_shadow():
                 def fn(p, active):
@@ -321,7 +327,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                 return tex
             self._cached("shadow_cache", self._key(cache_key, [(s.to_light, s.half_angle_deg) for s in b.suns]),
                          build_shadow)
-        if b.env is not None and ("ao" in b.tables.specs or "sphere" in b.tables.specs):
+        if b.env is not None and b.lobes is not None and (b.lobes.cone_weight > 0 or b.lobes.sphere_weights):
             eye, fwd = self._eye(scene)
 
             def build_ao():
@@ -365,6 +371,8 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             dist = dr.minimum(b.box.exit_distance(p, wi), L_ao)
             T = self._cone(b, "ao", b.medium, p, wi, dist, active)
             S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active) * T
+        elif b.lobes.cone_weight > 0:  # occlusion_distance = 0: nothing occludes
+            S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active)
         if "sphere" in b.tables.specs:
             frame = mi.Frame3f(wi)
             n = dr.opaque(mi.UInt32, len(b.lobes.sphere_weights))
@@ -379,6 +387,10 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                 return k + 1, S + dr.gather(mi.Float, b.sph_w, k) * self._env_radiance(b, d, active) * T
 
             _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
+        elif b.lobes.sphere_weights:  # occlusion_distance = 0: the unoccluded sky, direction by direction
+            frame = mi.Frame3f(wi)
+            for k, w in enumerate(b.lobes.sphere_weights):
+                S += opaque(w) * self._env_radiance(b, frame.to_world(mi.Vector3f(*b.lobes.sphere_dirs[k])), active)
         return S
 
     def _inscattered(self, b, p, wi, active):
@@ -392,7 +404,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                 S += mi.Color3f(a[0], a[1], a[2])
             else:
                 S += self._ambient(b, p, wi, active)
-        suns = [i for i in range(len(b.suns)) if f"sun{i}" in b.tables.specs]
+        suns = list(range(len(b.suns)))
         if suns:
             ctx = mi.PhaseFunctionContext(None)
             mei = dr.zeros(mi.MediumInteraction3f)
@@ -400,14 +412,17 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             mei.sh_frame = mi.Frame3f(wi)
             phase = b.medium.phase_function()
             cached = b.cache.lookup("shadow", p) if b.cache is not None and "shadow" in b.cache.textures else None
+            slot = {i: k for k, i in enumerate(getattr(b, "cached_suns", []))}
             L_sh = opaque(b.L_sh)
             for k, i in enumerate(suns):
                 s = b.suns[i]
                 d = mi.Vector3f(*(opaque(c) for c in s.to_light))
                 pv = phase.eval_pdf(ctx, mei, d, active)[0]
                 lit = active & (dr.max(pv) > 0)  # no shadow cone where the phase function is zero
-                if cached is not None:
-                    T = cached[k]
+                if f"sun{i}" not in b.tables.specs:  # shadow_distance = 0: unshadowed
+                    T = mi.Float(1.0)
+                elif cached is not None:
+                    T = cached[slot[i]]
                 else:
                     dist = dr.minimum(b.box.exit_distance(p, d), L_sh)
                     T = self._cone(b, f"sun{i}", b.medium, p, d, dist, lit)

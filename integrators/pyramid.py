@@ -192,7 +192,7 @@ def _level_dims(dims0_xyz: np.ndarray, n_levels: int | None) -> list[np.ndarray]
 
 
 def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = None, mode: str = "opacity",
-                  n_levels: int | None = None, sigma0: float | None = None) -> Pyramid:
+                  n_levels: int | None = None, sigma0: float | None = None, opacity_length: float | None = None) -> Pyramid:
     """Build the Gaussian tau_s pyramid of ``sigma_t`` (METHOD 1.4; definitions in the module docstring).
 
     Parameters
@@ -238,13 +238,15 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
                          "use a larger base_voxel")
     all_dims = _level_dims(dims0, n_levels)
 
-    field = -np.expm1(-tau) if mode == "opacity" else tau
+    # opacity of a segment of `opacity_length` (the paper: one world unit, which is one voxel for its data)
+    ol = 1.0 if opacity_length is None else float(opacity_length)
+    field = -np.expm1(-tau * ol) if mode == "opacity" else tau
     values = []
     for l, dims in enumerate(all_dims):
         field = _filter(field, world, dims, s0 * 2.0 ** l)
         values.append(field)
     if mode == "opacity":
-        values = [(-np.log1p(-np.clip(v, 0.0, OPACITY_CLIP))).astype(np.float32) for v in values]
+        values = [(-np.log1p(-np.clip(v, 0.0, OPACITY_CLIP)) / ol).astype(np.float32) for v in values]
     return Pyramid(
         levels=values,
         voxel_size_xyz=[tuple(float(w / d) for w, d in zip(world, dims)) for dims in all_dims],

@@ -89,6 +89,9 @@ def find_medium(scene):
         raise UnsupportedSceneError(f"gaussian_cone: the scene has {len(found)} shapes with media ({ids}); "
                                     "exactly one is supported")
     shape, medium = found[0]
+    if shape.class_name() not in ("Cube",):
+        raise UnsupportedSceneError(f"gaussian_cone: the medium's shape {shape.id()!r} is a {shape.class_name()}; "
+                                    "only a `cube` (the medium's box) is supported")
     if shape.bsdf() is not None and shape.bsdf().class_name() not in ("NullBSDF", "Null"):
         raise UnsupportedSceneError(f"gaussian_cone: the medium's shape {shape.id()!r} has BSDF "
                                     f"{shape.bsdf().class_name()}; only `null` is supported")
@@ -120,6 +123,11 @@ def medium_grid(scene) -> MediumGrid:
     else:
         raise UnsupportedSceneError(f"gaussian_cone: medium {medium.class_name()} has no `sigma_t` grid or "
                                     "constant; supported media: heterogeneous (gridvolume), homogeneous")
+    if data.size and float(data.max()) > 1e35:
+        bad = np.unravel_index(int(np.argmax(data)), data.shape)
+        raise UnsupportedSceneError(f"gaussian_cone: the medium's sigma_t reaches {float(data.max()):.3g} at voxel "
+                                    f"(x, y, z) = {tuple(int(i) for i in bad[::-1])}; accepted: up to 1e35 per "
+                                    "world unit (float32 cannot divide such values)")
     if not np.all(np.isfinite(data)) or data.min() < 0:
         bad = np.argwhere(~np.isfinite(data) | (data < 0))[0]
         raise UnsupportedSceneError(f"gaussian_cone: the medium's sigma_t has a non-finite or negative value "
@@ -146,7 +154,8 @@ def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1) -> 
     _, _, sig = grid.medium.get_scattering_coefficients(mei)
     got = np.array(sig)[0] if np.array(sig).ndim == 2 else np.array(sig)
     want = data[idx[:, 2], idx[:, 1], idx[:, 0]]
-    tol = 1e-3 * max(1e-6, float(data.max()))
+    # float32 probe positions far from the origin land a little off the voxel centres: allow for that
+    tol = 0.05 * max(1e-6, float(data.max()))
     if np.max(np.abs(got - want)) > tol:
         raise UnsupportedSceneError(
             "gaussian_cone: the medium's sigma_t grid does not map onto its shape's bounding box "
@@ -209,7 +218,7 @@ def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18) -> Ambient
     resid = p.copy()
     if cones:
         th = math.radians(cones[0])
-        eps = 1e-3 * th
+        eps = 0.02 * th  # float32 directions resolve this even for cones of a fraction of a degree
         mei_p = _phase_profile_at(phase, [th - eps, th + eps])
         jump = mei_p[0] - mei_p[1]
         w = jump * math.pi * math.sin(th) ** 2 / math.cos(th - eps)

@@ -182,6 +182,9 @@ class ConeLight(mi.Emitter):
             raise ValueError("cone_light: parameter 'irradiance' must be a constant spectrum, RGB or float, "
                              "not a spatially varying texture")
         self.irradiance = _scalar_rgb(texture.eval(dr.zeros(mi.SurfaceInteraction3f)))
+        if not all(math.isfinite(e) and e >= 0 for e in self.irradiance):
+            raise ValueError(f"cone_light: parameter 'irradiance' = {self.irradiance} must be finite and >= 0 "
+                             "(W/m^2 on a plane facing the light)")
 
         alpha = math.radians(self.half_angle_deg)
         self._delta = self.half_angle_deg == 0.0

@@ -8,6 +8,8 @@ import mitsuba as mi
 
 #: Accepted range of ``half_angle`` in degrees, both ends excluded.
 HALF_ANGLE_RANGE_DEG = (0.0, 90.0)
+#: below this, cos(half_angle) rounds to 1 in float32 and the lobe cannot be represented
+MIN_HALF_ANGLE_DEG = 0.05
 
 
 def check_half_angle_deg(value, where: str = "cone_phase") -> float:
@@ -21,6 +23,9 @@ def check_half_angle_deg(value, where: str = "cone_phase") -> float:
     if not lo < angle < hi:  # also rejects NaN
         raise ValueError(f"{where}: parameter 'half_angle' = {angle!r} deg is outside the accepted open range "
                          f"(0, 90) deg")
+    if angle < MIN_HALF_ANGLE_DEG:
+        raise ValueError(f"{where}: parameter 'half_angle' = {angle!r} deg is too small for float32 directions; "
+                         f"accepted: {MIN_HALF_ANGLE_DEG} <= half_angle < 90 deg")
     return angle
 
 

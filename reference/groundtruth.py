@@ -479,6 +479,8 @@ def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_ro
         return hit
     folder.mkdir(parents=True, exist_ok=True)
     with _locked(folder):
+        for stale in folder.glob(".*.tmp*"):  # temp files of a killed run: under the lock, nobody else writes
+            stale.unlink(missing_ok=True)
         state = _load_or_discard(folder, key, spp_per_batch, seed_base)  # again: another process may have added
         return _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise,
                        min_batches, max_time_s, hide_emitters, progress, seed_base)

@@ -11,10 +11,10 @@ import pytest
 from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_config
 
 # measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
-THRESHOLDS = {  # measured x 1.15 at 64 spp (paper 1.335 / 1.093 / 0.687; improved 0.184 / 0.136 / 0.132;
+THRESHOLDS = {  # measured x 1.15 at 64 spp (paper 1.335 / 1.093 / 0.687; improved 0.174 / 0.136 / 0.099;
     # accurate 0.427 / 0.213 / 0.221)
     ("vis_male", "paper"): 1.54, ("engine", "paper"): 1.26, ("bonsai", "paper"): 0.79,
-    ("vis_male", "improved"): 0.21, ("engine", "improved"): 0.16, ("bonsai", "improved"): 0.15,
+    ("vis_male", "improved"): 0.20, ("engine", "improved"): 0.16, ("bonsai", "improved"): 0.114,
     ("vis_male", "accurate"): 0.49, ("engine", "accurate"): 0.245, ("bonsai", "accurate"): 0.25,
 }
 

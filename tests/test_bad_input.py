@@ -288,20 +288,16 @@ XML_CASES = [
     ("integrator", "gaussian_cone", '<string name="shading" value="x"/>', ["shading='x'", "accepted", "steps"]),
     ("integrator", "gaussian_cone", '<float name="occlusion_distance" value="nan"/>', ["occlusion_distance=nan"]),
     pytest.param("integrator", "gaussian_cone", '<float name="occlusion_distance" value="inf"/>',
-                 ["occlusion_distance", "accepted"], marks=xfail(
-                     "gaussian_cone accepts occlusion_distance = inf (its range is [-inf, inf]) and fails later "
-                     "inside mi.render (cone_table: 'length must be a finite number'); refuse non-finite values")),
+                 ["occlusion_distance", "accepted"]),
     pytest.param("integrator", "gaussian_cone", '<float name="shadow_distance" value="inf"/>',
-                 ["shadow_distance", "accepted"], marks=xfail("as occlusion_distance = inf")),
+                 ["shadow_distance", "accepted"]),
     ("phase", "cone_phase", "", ["half_angle", "required"]),
     ("phase", "cone_phase", '<float name="half_angle" value="0"/>', ["half_angle", "(0, 90)"]),
     ("phase", "cone_phase", '<float name="half_angle" value="90"/>', ["half_angle", "(0, 90)"]),
     ("phase", "cone_phase", '<float name="half_angle" value="-5"/>', ["half_angle", "(0, 90)"]),
     ("phase", "cone_phase", '<float name="half_angle" value="nan"/>', ["half_angle"]),
     ("phase", "cone_phase", '<string name="half_angle" value="x"/>', ["half_angle", "number of degrees"]),
-    pytest.param("phase", "cone_phase", '<float name="half_angle" value="1e-6"/>', ["half_angle"], marks=xfail(
-        "cone_phase accepts half-angles that float32 cannot represent (cos(1e-6 deg) == 1): the lobe is empty; "
-        "refuse below ~0.05 deg (and gaussian_cone's lobe probe already fails below ~0.3 deg)")),
+    pytest.param("phase", "cone_phase", '<float name="half_angle" value="1e-6"/>', ["half_angle"]),
     ("emitter", "cone_light", "", ["half_angle", "required"]),
     ("emitter", "cone_light", '<float name="half_angle" value="90"/>', ["half_angle", "[0, 90)"]),
     ("emitter", "cone_light", '<float name="half_angle" value="-1"/>', ["half_angle", "[0, 90)"]),
@@ -312,10 +308,9 @@ XML_CASES = [
     ("emitter", "cone_light", '<float name="half_angle" value="2"/><texture type="checkerboard" name="irradiance"/>',
      ["irradiance", "constant"]),
     pytest.param("emitter", "cone_light", '<float name="half_angle" value="2"/><rgb name="irradiance" value="-1"/>',
-                 ["irradiance"], marks=xfail("cone_light accepts a negative irradiance (negative light); refuse "
-                                             "irradiance < 0 or non-finite")),
+                 ["irradiance"]),
     pytest.param("emitter", "cone_light", '<float name="half_angle" value="2"/><float name="irradiance" value="inf"/>',
-                 ["irradiance"], marks=xfail("cone_light accepts an infinite irradiance")),
+                 ["irradiance"]),
 ]
 
 
@@ -424,10 +419,6 @@ def test_isotropic_phase_under_an_environment_is_supported(sky):
     assert np.all(np.isfinite(img)) and 0 < img.mean() <= 0.8
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a sphere-shaped medium is rendered as its bounding cube (measured 0.261 against volpath's 0.127, +106 %): "
-    "find_medium accepts any shape; refuse shapes other than `cube` (or rectangles/boxes whose bbox is the "
-    "shape) by name"))
 def test_sphere_shaped_medium_is_refused_or_rendered_like_volpath():
     """gaussian_cone works on the shape's bounding box; a sphere is not its box."""
     scene = _scene(box={"type": "sphere"})
@@ -500,7 +491,7 @@ CLI_CASES = [
     (["render", "tiny.toml", "-D", "split=5"], ["split=5", "accepted"]),
     (["render", "tiny.toml", "-D", "occlusion_distance=nan"], ["occlusion_distance=nan"]),
     (["render", "tiny.toml", "-i", "no_such_integrator"], ["no_such_integrator", "not found"]),
-    (["render", "tiny.toml", "--spp", "-1"], ["sample_count", "-1"]),
+    (["render", "tiny.toml", "--spp", "-1"], ["--spp", "-1", ">= 1"]),
     (["render", "bad.xml"], ["bad.xml", "line 1"]),
     (["render", "missing_vol.xml"], ["nope.vol", "does not exist"]),
     (["render", "point.xml", "-i", "gaussian_cone"], ["emitter plugin 'point'", "supported"]),
@@ -510,15 +501,9 @@ CLI_CASES = [
     (["reference", "no_such_config"], ["no_such_config", "known configs"]),
     (["reference", "unknown_data.toml", "--spp", "8"], ["unknown data set"]),
     (["--variant", "no_such_variant", "render", "tiny.toml"], ["no_such_variant", "llvm_ad_rgb"]),
-    pytest.param(["render", "tiny.toml", "-D", "occlusion_distance=inf"], ["occlusion_distance"], marks=xfail(
-        "exit 2, but the message is cone_table's 'length must be a finite number > 0, got inf': the parameter "
-        "is not named (gaussian_cone should refuse inf at construction)")),
-    pytest.param(["render", "tiny.toml", "-D", "no_such=1"], ["no_such"], marks=xfail(
-        "cli._mitsuba keeps the first line of Mitsuba's message, 'Found 1 unreferenced property in ... "
-        "gaussian_cone:', and drops the next line that names the property")),
-    pytest.param(["render", "tiny.toml", "--res", "0", "8"], ["--res"], marks=xfail(
-        "--res 0 8 reaches Dr.Jit: 'jit_var_shr(...): operands have incompatible sizes'; check W, H >= 1 in "
-        "the argument parser")),
+    pytest.param(["render", "tiny.toml", "-D", "occlusion_distance=inf"], ["occlusion_distance"]),
+    pytest.param(["render", "tiny.toml", "-D", "no_such=1"], ["no_such"]),
+    pytest.param(["render", "tiny.toml", "--res", "0", "8"], ["--res"]),
 ]
 
 
@@ -535,23 +520,15 @@ def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(capsys, sandbox,
 
 
 @pytest.mark.parametrize("argv", [
-    pytest.param(["render", "tiny.toml", "--seed", "-1"], id="negative-seed", marks=xfail(
-        "--seed -1 escapes as a TypeError traceback from Dr.Jit's sample_tea_32 (seeds are uint32); check "
-        "seed >= 0 in the parser")),
-    pytest.param(["render", "tiny.toml", "-o", "afile/x.exr"], id="output-under-a-file", marks=xfail(
-        "an output path under an existing file escapes as FileExistsError (an OSError, which cli.main does "
-        "not catch): a traceback")),
-    pytest.param(["scene", "tiny.toml", "afile"], id="scene-folder-is-a-file", marks=xfail(
-        "scene into a path that is a file escapes as FileExistsError: a traceback")),
+    pytest.param(["render", "tiny.toml", "--seed", "-1"], id="negative-seed"),
+    pytest.param(["render", "tiny.toml", "-o", "afile/x.exr"], id="output-under-a-file"),
+    pytest.param(["scene", "tiny.toml", "afile"], id="scene-folder-is-a-file"),
 ])
 def test_cli_errors_that_escape_as_tracebacks(capsys, sandbox, argv):
     rc, out, err = run_cli(capsys, *argv)
     assert rc == 2 and "Traceback" not in err and err.count("\n") == 1, err
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "volcone reference --spp 0 (and --batch 0) is taken as 'not given' (args.spp or the config's max_spp): a "
-    "full 4096-spp reference starts instead of an error; check >= 1 in the parser"))
 @pytest.mark.parametrize("flag", ["--spp", "--batch"])
 def test_cli_reference_zero_spp_is_refused(capsys, sandbox, monkeypatch, flag):
     import volcone.render
@@ -565,9 +542,6 @@ def test_cli_reference_zero_spp_is_refused(capsys, sandbox, monkeypatch, flag):
     assert rc == 2 and flag in err
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "volcone render --spp 0 kills the process with SIGFPE (an integer division by the sample count inside "
-    "Mitsuba): no message, exit -8; check --spp >= 1 in the parser"))
 def test_cli_render_zero_spp_is_refused(sandbox):
     r = subprocess.run([sys.executable, "-c", "import sys; from volcone.cli import main; "
                         "sys.exit(main(['render', 'tiny.toml', '--spp', '0', '-o', 'z.exr']))"],
@@ -656,10 +630,6 @@ def test_killed_reference_run_leaves_no_partial_output_and_resumes(tmp_path):
     assert gt.load_reference(folder).meta["n_batches"] == n_done + 2
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a run killed while atomic_write writes state.npz leaves its temporary '.state.npz.*.tmp.npz' in the "
-    "cache folder (seen in about 2 of 3 kills above); resuming never removes it, so killed runs accumulate "
-    "files; remove stale '.*.tmp*' files under the lock in render_reference"))
 def test_resume_removes_temporary_files_of_a_killed_run(tmp_path):
     from volcone.reference import groundtruth as gt
 

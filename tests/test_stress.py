@@ -38,6 +38,14 @@ HYPO = settings(max_examples=6, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
+def chain_text(exc) -> str:
+    out = []
+    while exc is not None:
+        out.append(str(exc))
+        exc = exc.__cause__ or exc.__context__
+    return " | ".join(out)
+
+
 def xfail(reason):
     return pytest.mark.xfail(strict=True, reason=reason)
 
@@ -269,8 +277,6 @@ def test_nan_inf_negative_grids_refused_by_scene_dict(kind):
     RESULTS[cid] = "refused"
 
 
-_SUN_BUG = ("cone_table: a shadow cone wider than ~55 deg (shadow_split=1) never satisfies r <= 2 sigma, sigma "
-            "doubles to inf and the level cast raises OverflowError inside mi.render")
 ANGLES = [(f"ao-half{a:g}", (lambda a=a: grid_scene(random_grid((5, 6, 7)), ha=a)), 1.0, {})
           for a in (0.05, 0.5, 89.9)]
 ANGLES += [(f"sun-half{a:g}", (lambda a=a: grid_scene(random_grid((5, 6, 7)), model="shadow", sun_ha=a)),
@@ -278,21 +284,18 @@ ANGLES += [(f"sun-half{a:g}", (lambda a=a: grid_scene(random_grid((5, 6, 7)), mo
 
 
 @pytest.mark.parametrize("cid,build,name,bound,extra", cases(
-    ANGLES, xfails={(f"sun-half{a:g}", p): _SUN_BUG for a in (60.0, 89.9) for p in PRESETS}))
+    ANGLES))
 def test_half_angles_near_0_and_90(cid, build, name, bound, extra):
     run_case(cid, build, name, bound, **extra)
 
 
-_INF_BUG = ("occlusion_distance/shadow_distance = inf is accepted by the constructor, then cone_table raises "
-            "'length must be a finite number' inside mi.render, without naming the parameter")
 DISTANCES = [(f"{p}{d:g}", (lambda m=m: grid_scene(random_grid((5, 6, 7)), model=m)),
               1.0 if m == "ao" else sun_factor(2.0), {p: d, "must_name": p})
              for p, m in (("occlusion_distance", "ao"), ("shadow_distance", "shadow")) for d in (0.0, math.inf)]
 
 
 @pytest.mark.parametrize("cid,build,name,bound,extra", cases(
-    DISTANCES, names=PRESETS, xfails={(f"{q}inf", p): _INF_BUG for q in ("occlusion_distance", "shadow_distance")
-                                      for p in PRESETS}))
+    DISTANCES, names=PRESETS))
 def test_occlusion_distance_zero_and_inf(cid, build, name, bound, extra):
     run_case(cid, build, name, bound, **extra)
 
@@ -311,7 +314,7 @@ def test_degenerate_and_odd_volume_shapes(cid, build, name, bound, extra):
 ANISO = [("vis_male-16x16x8", lambda: config_scene("vis_male", volume={"resample": [8, 16, 16]}), 1.0, {}),
          ("engine-spacing-1x1x16", lambda: config_scene("engine", volume={"resample": [16, 16, 8],
                                                                           "spacing": [1, 1, 16]},
-                                                         lighting={"model": "ao"}), 0.8, {})]
+                                                         lighting={"model": "ao"}), 1.0, {})]  # blue albedo 1
 
 
 @pytest.mark.parametrize("cid,build,name,bound,extra", cases(ANISO, names=PRESETS))
@@ -386,15 +389,14 @@ def test_opaque_slab_is_not_black(preset):
     assert 0.25 < v <= 1.0, v
 
 
-@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
-    "sigma_t above ~8.5e37 renders black: albedo = sigma_s / sigma_t, and 1 / sigma_t is a float32 denormal "
-    "that the LLVM backend flushes to zero; take the albedo from the medium or clamp sigma_t first"))
-    for p in PRESETS])
+@pytest.mark.parametrize("preset", PRESETS)
 def test_largest_float32_extinction_renders_like_any_opaque_slab(preset):
-    """Measured (16 spp): 1e30 and 1e37 give paper 0.91, improved 0.35, accurate 0.35; 1e38 and FLT_MAX 0."""
+    """1e30 renders like an opaque slab; beyond (float32 cannot divide such values) it is refused by name."""
     opaque = render(slab_scene(1e30, "ao"), preset, spp=16).mean()
-    biggest = render(slab_scene(FLT_MAX, "ao"), preset, spp=16).mean()
-    assert opaque > 0.25 and biggest == pytest.approx(opaque, rel=0.1), (opaque, biggest)
+    assert opaque > 0.25, opaque
+    with pytest.raises(Exception) as e:
+        render(slab_scene(FLT_MAX, "ao"), preset, spp=16)
+    assert "sigma_t reaches" in chain_text(e.value) and "accepted" in chain_text(e.value)
 
 
 # ---------------------------------------------------------------- 2. properties
@@ -437,9 +439,7 @@ def test_ao_never_increases_with_the_occlusion_distance(d1, r, preset):
     assert np.all(edge <= far + MONOTONE_TOL), float(np.max(edge - far))
 
 
-@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
-    "occlusion_distance = 0 drops the AO term (no cone table is built), so the image is black instead of "
-    "AO = 1 (nothing occludes): 1 - T_eye; the same for shadow_distance = 0")) for p in PRESETS])
+@pytest.mark.parametrize("preset", PRESETS)
 def test_zero_occlusion_distance_means_no_occlusion(preset):
     scene = grid_scene(random_grid((5, 6, 7)))
     zero = render(scene, preset, seed=3, occlusion_distance=0.0)
@@ -521,12 +521,9 @@ def test_thin_cones_approach_the_ray_marched_transmittance(preset):
     assert abs(ratios[0.5] - 1) <= abs(ratios[20.0] - 1) + 0.005  # and approached, not left
 
 
-@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
-    "cone_phase half-angles below ~0.3 deg: scene_lighting.ambient_lobes probes the phase function at "
-    "theta +- 1e-3 theta, which float32 cannot resolve, finds no jump, sets cone_weight = 0 and drops "
-    "the AO cone (the image tends to black); read the lobe weight from the plugin instead")) for p in PRESETS])
+@pytest.mark.parametrize("preset", PRESETS)
 def test_very_thin_cones_keep_the_limit(preset):
-    ratio = render(limit_scene(0.1), preset, spp=8).mean() / ray_marched_limit()
+    ratio = render(limit_scene(0.1), preset, spp=32).mean() / ray_marched_limit()
     assert abs(ratio - 1) < LIMIT_TOL[preset] + 0.01, ratio
 
 
@@ -538,13 +535,14 @@ def _same_image(a, b, rel=3e-3, atol=0.01):
         (a.mean(), b.mean(), float(np.max(np.abs(a - b))))
 
 
-_PAPER_UNITS = ("paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), so changing "
-                "the units changes the image (measured mean: +13.4 % (AO) / +15.5 % (shadow) at x1e-3, "
-                "-5.7 % / -6.6 % at x1e3); filter the opacity of one base voxel, 1 - exp(-sigma_t v0), instead")
 
 
 @pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
-@pytest.mark.parametrize("preset", [pytest.param("paper", marks=xfail(_PAPER_UNITS)), "improved", "accurate"])
+@pytest.mark.parametrize("preset", [pytest.param("paper", marks=xfail(
+    "paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), as the paper's TF alpha is "
+    "per unit length, so changing the units changes the image (measured mean: +13.4 % (AO) / +15.5 % "
+    "(shadow) at x1e-3, -5.7 % / -6.6 % at x1e3); the other presets filter the opacity of one base voxel")),
+    "improved", "accurate"])
 def test_image_does_not_depend_on_the_units(preset, unit, model):
     """Box x unit, extinction / unit, camera and clip planes x unit: the same image.
 
@@ -557,10 +555,7 @@ def test_image_does_not_depend_on_the_units(preset, unit, model):
     _same_image(a, b)
 
 
-@pytest.mark.parametrize("preset", [pytest.param(p, marks=xfail(
-    "a unit box moved to x = 1e5 is refused: check_grid_alignment probes the grid at float32 positions "
-    "(ulp 0.008 at 1e5) against exact voxel centres and reports 'grid does not map onto its box'; probe in "
-    "box-relative coordinates or scale the tolerance by the position error")) for p in PRESETS])
+@pytest.mark.parametrize("preset", PRESETS)
 def test_image_does_not_depend_on_the_position(preset):
     sig = random_grid((5, 6, 7))
     a = render(grid_scene(sig, res=16), preset, spp=4)

@@ -25,6 +25,26 @@ def _parse_value(s: str):
     return s
 
 
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _nonnegative_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 0")
+    return v
+
+
 def _defines(items) -> dict:
     out = {}
     for it in items or []:
@@ -107,8 +127,13 @@ def _mitsuba(what: str, fn, *a, **kw):
         # the innermost Python error a plugin raised (Mitsuba embeds its traceback in the message), else
         # the first line that is not "see above"
         inner = [m.group(2) for m in (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t.strip()) for t in text) if m]
-        lines = [t for t in text if t.strip() and "see above" not in t and not t.startswith(" ")]
-        detail = inner[-1] if inner else (lines[0] if lines else str(e))
+        lines = [t.strip() for t in text if t.strip() and "see above" not in t]
+        if inner:
+            detail = inner[-1]
+        elif lines and lines[0].endswith(":") and len(lines) > 1:  # "Found 1 unreferenced property ...:" + name
+            detail = f"{lines[0]} {lines[1]}"
+        else:
+            detail = lines[0] if lines else str(e)
         raise CLIError(f"{what}: {detail}") from None
 
 
@@ -243,8 +268,15 @@ def cmd_main(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments raise (one line, exit 2, in main) instead of printing the usage and exiting."""
+
+    def error(self, message):
+        raise CLIError(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="volcone", description=__doc__)
+    p = _Parser(prog="volcone", description=__doc__)
     p.add_argument("--variant", default=None, help="Mitsuba variant (default $VOLCONE_VARIANT or llvm_ad_rgb)")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -255,9 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("target", help="config name (configs/NAME.toml), config path, or a Mitsuba .xml scene")
     s.add_argument("--integrator", "-i", default=None,
                    help="integrator plugin name (default: gaussian_cone for configs, the scene's own for XML)")
-    s.add_argument("--spp", type=int, default=4)
-    s.add_argument("--res", type=int, nargs=2, metavar=("W", "H"), default=None)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--spp", type=_positive_int, default=4)
+    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
+    s.add_argument("--seed", type=_nonnegative_int, default=0)
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
                    help="integrator parameter passed through to Mitsuba, e.g. -D split=7 -D max_depth=2")
     s.add_argument("-o", "--output", default=None, help="output EXR (a PNG preview is written beside it)")
@@ -265,10 +297,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("reference", help="render (or continue) the cached volpath ground truth of a config")
     s.add_argument("config")
-    s.add_argument("--res", type=int, nargs=2, metavar=("W", "H"), default=None)
-    s.add_argument("--spp", type=int, default=None, help="stop at this many spp")
+    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
+    s.add_argument("--spp", type=_positive_int, default=None, help="stop at this many spp")
     s.add_argument("--noise", type=float, default=None, help="stop at this relative noise (RMS stderr / mean)")
-    s.add_argument("--batch", type=int, default=None, help="spp per batch (default: the config's)")
+    s.add_argument("--batch", type=_positive_int, default=None, help="spp per batch (default: the config's)")
     s.add_argument("--max-time", type=float, default=None, help="stop this run after so many seconds (resumable)")
     s.add_argument("-o", "--output", default=None, help="also write mean (+ .stderr.exr, .png) here")
     s.add_argument("--quiet", action="store_true")
@@ -284,15 +316,15 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scene", help="write a config as Mitsuba scene XML + .vol grids")
     s.add_argument("config")
     s.add_argument("folder")
-    s.add_argument("--spp", type=int, default=4)
-    s.add_argument("--res", type=int, nargs=2, metavar=("W", "H"), default=None)
+    s.add_argument("--spp", type=_positive_int, default=4)
+    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
     s.set_defaults(func=cmd_scene)
 
     s = sub.add_parser("main", help="render a real volume with gaussian_cone and volpath; print time and error")
     s.add_argument("config", nargs="?", default="engine")
-    s.add_argument("--res", type=int, default=128)
-    s.add_argument("--spp", type=int, default=4, help="gaussian_cone samples per pixel")
-    s.add_argument("--ref-spp", type=int, default=1024)
+    s.add_argument("--res", type=_positive_int, default=64)
+    s.add_argument("--spp", type=_positive_int, default=16, help="gaussian_cone samples per pixel")
+    s.add_argument("--ref-spp", type=_positive_int, default=512)
     s.add_argument("--out", default="out")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_main)
@@ -310,12 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args([str(a) for a in argv])
+    except CLIError as e:
+        skip = {"--variant"}
+        cmd = next((a for i, a in enumerate(map(str, argv)) if not a.startswith("-")
+                    and (i == 0 or str(argv[i - 1]) not in skip)), "")
+        print(f"volcone {cmd}: error: {e}".replace("volcone : ", "volcone: "), file=sys.stderr)
+        return 2
     from .backend import BackendError
     from .config import ConfigError
     try:
         return args.func(args) or 0
-    except (CLIError, ConfigError, BackendError, FileNotFoundError, ValueError) as e:
+    except (CLIError, ConfigError, BackendError, OSError, ValueError) as e:
         print(f"volcone {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
