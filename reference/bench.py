@@ -58,9 +58,17 @@ def _timed_render(scene, integ, spp, seed=0):
     return np.array(img, np.float32)[..., :3], seconds, compile_ms / 1000.0
 
 
-def _warm_seconds(scene, integ, spp, repeats=3):
-    """Best of `repeats` warm renders: the least disturbed by other work on the machine."""
-    return min(_timed_render(scene, integ, spp)[1] for _ in range(repeats))
+def _warm_seconds(scene, integ, spp, repeats=3, moving_camera=False):
+    """Best of `repeats` warm renders: the least disturbed by other work on the machine.
+
+    With `moving_camera`, gaussian_cone's AO light cache is dropped before each render, as a camera move
+    would: it follows the eye, while the shadow cache (light and medium only) is kept."""
+    times = []
+    for _ in range(repeats):
+        if moving_camera and hasattr(integ, "_caches"):
+            integ._caches.pop("ao_cache", None)
+        times.append(_timed_render(scene, integ, spp)[1])
+    return min(times)
 
 
 def _fresh_kernels():
@@ -115,7 +123,7 @@ def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARI
         _fresh_kernels()
         integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
         img, first, compile_s = _timed_render(scene, integ, spp)
-        warm = _warm_seconds(scene, integ, spp)
+        warm = _warm_seconds(scene, integ, spp, moving_camera=bool(params.get("light_cache")))
         mem = integ._caches["pyramid"][1][0].nbytes
         if "light_cache_grid" in integ._caches:
             mem += integ._caches["light_cache_grid"][1].nbytes
