@@ -72,6 +72,20 @@ class Params:
         return v
 
 
+def read_march_params(obj, p: Params, *, shade_at: str, max_step_depth: float | None = 0.5,
+                      sphere_cones_min: int = 1) -> None:
+    """The parameters every cone-style integrator here shares: distances, primary march, sky cones."""
+    obj.occlusion_distance = p.float("occlusion_distance", -1.0)
+    obj.shadow_distance = p.float("shadow_distance", -1.0)
+    obj.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
+    obj.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
+    if max_step_depth is not None:
+        obj.max_step_depth = p.float("max_step_depth", max_step_depth, lo=1e-3, hi=math.inf)
+    obj.shade_at = p.choice("shade_at", shade_at, SHADE_AT)
+    obj.sphere_cones = p.int("sphere_cones", 8, lo=sphere_cones_min, hi=64)
+    obj.hide_emitters = p.bool("hide_emitters", False)
+
+
 class SceneSetup:
     """What a scene asks of a cone integrator, on the host (numpy, floats) and as opaque device arrays.
 

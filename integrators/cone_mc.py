@@ -6,7 +6,8 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from .common import (SHADE_AT, Params, env_radiance, exit_distance, phase_value, primary_march, read_scene)
+from .common import (Params, env_radiance, exit_distance, phase_value, primary_march, read_march_params,
+                     read_scene)
 
 _PLUGIN = "cone_mc"
 
@@ -93,14 +94,7 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
         self.rays = p.int("rays", 16, lo=1, hi=4096)
         self.ray_step = p.float("ray_step", 0.5, lo=1e-3, hi=64.0)
         self.ray_termination = p.float("ray_termination", 1e-3, lo=0.0, hi=1.0)
-        self.occlusion_distance = p.float("occlusion_distance", -1.0)
-        self.shadow_distance = p.float("shadow_distance", -1.0)
-        self.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
-        self.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
-        self.max_step_depth = p.float("max_step_depth", 0.5, lo=1e-3, hi=math.inf)
-        self.shade_at = p.choice("shade_at", "sampled", SHADE_AT)
-        self.sphere_cones = p.int("sphere_cones", 8, lo=1, hi=64)
-        self.hide_emitters = p.bool("hide_emitters", False)
+        read_march_params(self, p, shade_at="sampled")
         self._cache_key, self._setup = None, None
 
     def to_string(self):

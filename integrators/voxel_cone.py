@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .common import SHADE_AT, Params, inscattered_by_cones, primary_march, read_scene
+from .common import Params, inscattered_by_cones, primary_march, read_march_params, read_scene
 
 _PLUGIN = "voxel_cone"
 MIPMAP_MODES = ("opacity", "extinction")
@@ -144,14 +144,7 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"{_PLUGIN}: mip_resolution=1; accepted: 0 (the grid's spacing) or an integer >= 2")
         self.cone_termination = p.float("cone_termination", 0.01, lo=0.0, hi=1.0)
         self.initial_step = p.float("initial_step", 0.0, lo=0.0, hi=1e4)
-        self.occlusion_distance = p.float("occlusion_distance", -1.0)
-        self.shadow_distance = p.float("shadow_distance", -1.0)
-        self.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
-        self.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
-        self.max_step_depth = p.float("max_step_depth", 0.5, lo=1e-3, hi=math.inf)
-        self.shade_at = p.choice("shade_at", "expected", SHADE_AT)
-        self.sphere_cones = p.int("sphere_cones", 8, lo=2, hi=64)
-        self.hide_emitters = p.bool("hide_emitters", False)
+        read_march_params(self, p, shade_at="expected", sphere_cones_min=2)
         self._cache_key, self._setup = None, None
 
     def to_string(self):
@@ -224,7 +217,7 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
         is inside their texels (their share of empty space), not added by the lookup."""
         off = dr.gather(mi.UInt32, b.lvl_off, level)
         n = [dr.gather(mi.Int32, b.lvl_n[k], level) for k in range(3)]
-        idx, wts = [], []
+        idx = []
         for k in range(3):
             u = (p[k] - b.box_min[k]) * dr.gather(mi.Float, b.lvl_inv_vox[k], level) - 0.5
             fl = dr.floor(u)

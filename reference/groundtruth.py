@@ -54,6 +54,8 @@ from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
+from ..images import _json_default  # numpy scalars/arrays and paths as JSON
+
 __all__ = ["Reference", "CacheError", "CacheWarning", "reference_key", "render_reference", "load_reference",
            "integrator_dict", "default_cache_root", "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
 
@@ -124,14 +126,6 @@ def _versions() -> dict:
             "variant": variant}
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    raise TypeError(f"type {type(obj).__name__} is not JSON serializable")
 
 
 def _normalize(obj: Any) -> Any:

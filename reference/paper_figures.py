@@ -82,8 +82,6 @@ def _equal_time(cfg, scene, budget_s, ref, plugin, params, unit_spp=4):
 
 
 def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progress=True):
-    import numpy as np
-
     from ..config import load_config
     from ..images import atomic_write, read_exr
     from ..render import reference_for

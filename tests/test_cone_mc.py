@@ -9,21 +9,13 @@ from scipy import integrate
 
 sys.path.insert(0, str(Path(__file__).parent))
 from slab import HALF_WIDTH, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
+from helpers import error_chain as _chain, render_with  # noqa: E402
 
 
-def _chain(exc) -> str:
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
 
 
 def _render(scene, spp=4, seed=0, **params):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "cone_mc", **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    return render_with("cone_mc", scene, spp, seed, **params)
 
 
 def _assert_mean_close(img, expected, rel_bias, what):

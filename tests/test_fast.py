@@ -91,7 +91,6 @@ def test_object_space_cache_approaches_image_space():
 
 def test_no_recompilation_when_a_float_parameter_changes():
     import drjit as dr
-    import mitsuba as mi
 
     scene = _scene(_small("bonsai").replace(lighting={"model": "both"}))
     _render(scene, occlusion_distance=40.0, shadow_distance=60.0)

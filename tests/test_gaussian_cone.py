@@ -8,24 +8,15 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
+from helpers import error_chain as _chain, render_with  # noqa: E402
 
 PRESETS = ("paper", "improved", "accurate")
 
 
-def _chain(exc) -> str:
-    """All messages of an exception and its causes (mi.render wraps the integrator's own error)."""
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
 
 
 def _render(scene, spp=4, seed=0, **params):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "gaussian_cone", **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    return render_with("gaussian_cone", scene, spp, seed, **params)
 
 
 @pytest.mark.parametrize("preset", PRESETS)

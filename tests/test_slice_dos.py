@@ -9,21 +9,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from slab import centre_value, slab_ao_closed_form, slab_scene  # noqa: E402
+from helpers import error_chain as _chain, render_with  # noqa: E402
 
 
-def _chain(exc) -> str:
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
 
 
 def _render(scene, spp=4, seed=0, **params):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "slice_dos", **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    return render_with("slice_dos", scene, spp, seed, **params)
 
 
 # ---------------------------------------------------------------- kernel pieces

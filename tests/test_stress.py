@@ -38,12 +38,7 @@ HYPO = settings(max_examples=6, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
-def chain_text(exc) -> str:
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
+from helpers import error_chain  # noqa: E402
 
 
 def xfail(reason):
@@ -396,7 +391,7 @@ def test_largest_float32_extinction_renders_like_any_opaque_slab(preset):
     assert opaque > 0.25, opaque
     with pytest.raises(Exception) as e:
         render(slab_scene(FLT_MAX, "ao"), preset, spp=16)
-    assert "sigma_t reaches" in chain_text(e.value) and "accepted" in chain_text(e.value)
+    assert "sigma_t reaches" in error_chain(e.value) and "accepted" in error_chain(e.value)
 
 
 # ---------------------------------------------------------------- 2. properties

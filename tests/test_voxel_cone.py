@@ -1,5 +1,4 @@
 """voxel_cone: the box mipmap, its lookups, exact cases and the measured bias on homogeneous slabs."""
-import math
 import sys
 from pathlib import Path
 
@@ -8,21 +7,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
+from helpers import error_chain as _chain, render_with  # noqa: E402
 
 
-def _chain(exc) -> str:
-    out = []
-    while exc is not None:
-        out.append(str(exc))
-        exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
 
 
 def _render(scene, spp=4, seed=0, **params):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "voxel_cone", **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    return render_with("voxel_cone", scene, spp, seed, **params)
 
 
 def test_mipmap_is_a_zero_padded_box_filter():

@@ -241,7 +241,7 @@ def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=No
     f = lambda v: ", ".join(repr(float(x)) for x in v)  # noqa: E731
     grid_tf = (f'<transform name="to_world"><scale value="{f(w)}"/>'
                f'<translate value="{f([-h for h in half])}"/></transform>')
-    parts = [f'<scene version="3.0.0">',
+    parts = ['<scene version="3.0.0">',
              f'    <!-- volcone config {cfg.name} ({cfg.source}) -->',
              _xml_plugin("integrator", integrator_dict(cfg, integrator), "    "),
              f'''    <sensor type="perspective">
