@@ -29,4 +29,5 @@ fi
 echo "setup: installing volcone and its dependencies (pip) ..."
 $PY -m pip install -q --disable-pip-version-check -e ".[test]" 2>&1 | grep -v -i "warning: running pip as" || true
 $PY -c "import volcone, mitsuba, drjit" || { echo "setup: ERROR: the Python install failed (see above)" >&2; exit 1; }
-volcone doctor
+command -v pyenv >/dev/null 2>&1 && pyenv rehash 2>/dev/null || true  # expose the `volcone` script
+$PY -m volcone doctor
