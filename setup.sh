@@ -6,8 +6,12 @@ cd "$(dirname "$0")"
 PY=${PYTHON:-python3}
 
 have_llvm() {  # a libLLVM >= 16 in the usual places (Dr.Jit 1.5 aborts with 14/15)
-  ls /usr/lib/*/libLLVM-1[6-9]*.so* /usr/lib/*/libLLVM-[2-9][0-9]*.so* /usr/lib/llvm-1[6-9]/lib/libLLVM*.so* \
-     /usr/lib/llvm-[2-9][0-9]/lib/libLLVM*.so* 2>/dev/null | grep -q .
+  local f
+  for f in /usr/lib/*/libLLVM-1[6-9]*.so* /usr/lib/*/libLLVM-[2-9][0-9]*.so* \
+           /usr/lib/llvm-1[6-9]/lib/libLLVM*.so* /usr/lib/llvm-[2-9][0-9]/lib/libLLVM*.so*; do
+    [ -e "$f" ] && return 0
+  done
+  return 1
 }
 
 if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! have_llvm; then
