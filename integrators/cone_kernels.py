@@ -138,11 +138,12 @@ class DeviceTables:
         return self
 
 
-def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None):
+def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None):
     """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
 
     Midpoint steps of at most spec.near / spec.n_near; with `kappa`, also of at most kappa / sigma_t, so
-    that the thin dense layer around the apex (where the light scattered) is resolved."""
+    that the thin dense layer around the apex (where the light scattered) is resolved; with an occupancy
+    grid `occ`, empty blocks are leapt over (a thin shadow cone's near field is most of its length)."""
     h = opaque(spec.near / spec.n_near)
     end = dr.minimum(max_dist, opaque(spec.near))
     h_min = 1e-3 * h
@@ -155,8 +156,13 @@ def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=N
     def cond(s, tau):
         return active & (s < end)
 
+    ray = mi.Ray3f(p, axis)
+
     def body(s, tau):
-        seg = dr.minimum(h, end - s)
+        if occ is not None:
+            empty, s_exit = occ.empty_exit(ray, s, active)
+            s = dr.select(empty, dr.minimum(s_exit, end), s)
+        seg = dr.maximum(dr.minimum(h, end - s), 0.0)
         if kappa is not None:
             seg = dr.maximum(dr.minimum(seg, kappa / dr.maximum(sig(s), 1e-30)), dr.minimum(h_min, end - s))
         return s + seg, tau + sig(s + 0.5 * seg) * seg
@@ -166,7 +172,7 @@ def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=N
 
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
-                       kappa=None, split_near=False):
+                       kappa=None, split_near=False, occ=None):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one."""
     t = tables.specs[name]
@@ -212,11 +218,11 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
         L = opaque(t.length)
-        acc = [near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), L), active, kappa)
+        acc = [near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), L), active, kappa, occ)
                for d in dirs]
         acc, last, prev = run(t.start, t.end, dirs, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
-    tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa) if t.n_near > 0 else zero
+    tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ) if t.n_near > 0 else zero
     acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
     if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
         acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)

@@ -356,7 +356,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
     def _cone(self, b, name, medium, p, axis, max_dist, active):
         kappa = opaque(self.max_step_depth) if math.isfinite(self.max_step_depth) else None
         return cone_transmittance(b.pyr, b.tables, name, medium, p, axis, max_dist, active, kappa,
-                                  self.split_near_field)
+                                  self.split_near_field, b.occ)
 
     def _env_radiance(self, b, d, active):
         si = dr.zeros(mi.SurfaceInteraction3f)

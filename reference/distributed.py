@@ -141,10 +141,14 @@ def _check_count(name: str, v, allow_none: bool = False) -> None:
 @contextlib.contextmanager
 def _connect(scheduler, n_workers: int, threads_per_worker: int, connect_timeout_s: float):
     """A Client of ``scheduler`` (an address) or of an embedded LocalCluster; closes what it opened."""
+    import dask
     from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
         if scheduler is None:
+            # All connections are local: after a worker dies, retrying its address for Dask's default 30 s
+            # (a gather that raced the death) only stalls the run.
+            stack.enter_context(dask.config.set({"distributed.comm.timeouts.connect": "10s"}))
             # No memory limit: the nanny would kill a worker whose render briefly needs a lot of memory.
             cluster = stack.enter_context(LocalCluster(
                 n_workers=n_workers, threads_per_worker=threads_per_worker, processes=True,

@@ -16,6 +16,7 @@ import mitsuba as mi
 
 distributed = pytest.importorskip("distributed")
 import cloudpickle  # noqa: E402  (a dependency of distributed)
+import dask  # noqa: E402
 
 from volcone.config import load_config  # noqa: E402
 from volcone.reference import distributed as dist  # noqa: E402
@@ -34,11 +35,14 @@ def cfg():
 
 @pytest.fixture(scope="module")
 def cluster():
-    # Workers unpickle the batch-killing wrapper below by value (this module is not importable there).
+    # Workers unpickle the batch-killing wrapper below by value (this test module may not import there).
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                  memory_limit=None) as c:
-        yield c
+    # Scheduler and client live in this process. A gather that races the killed worker retries its address
+    # until this timeout (Dask's default 30 s stalled about one kill in 20).
+    with dask.config.set({"distributed.comm.timeouts.connect": "5s"}):
+        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                      memory_limit=None) as c:
+            yield c
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 

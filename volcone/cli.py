@@ -183,10 +183,15 @@ def cmd_reference(args) -> int:
     from .images import write_exr, write_png
     from .render import reference_for
 
+    from .reference.distributed import run_from_args, use_distributed
+
     cfg = load_config(args.config)
     res = tuple(args.res) if args.res else tuple(cfg.camera["resolution"])
-    ref = reference_for(cfg, resolution=res, max_spp=args.spp, spp_per_batch=args.batch,
-                        target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet)
+    if use_distributed(args):
+        ref = run_from_args(cfg, args, res)
+    else:
+        ref = reference_for(cfg, resolution=res, max_spp=args.spp, spp_per_batch=args.batch,
+                            target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet)
     m = ref.meta
     print(f"{cfg.name}: volpath reference {res[0]}x{res[1]}, {m['spp']} spp, rel. noise "
           f"{m['rel_noise']:.4f}, {m['time_s']:.1f} s render time, complete={m['complete']} -> {ref.path}")
@@ -299,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-time", type=float, default=None, help="stop this run after so many seconds (resumable)")
     s.add_argument("-o", "--output", default=None, help="also write mean (+ .stderr.exr, .png) here")
     s.add_argument("--quiet", action="store_true")
+    from .reference.distributed import add_cli_options
+    add_cli_options(s)
     s.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("compare", help="error metrics of image A against reference B, and an error map")
