@@ -94,6 +94,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - |bool|
        - For a split cone, march the near field along each sub-cone's axis and trace the table in the final
          split state, instead of along the cone's axis. (Default: preset's)
+     * - near_step
+       - |float|
+       - Largest step of the near-field march, in voxels (dense matter shortens it, see max_step_depth). (Default: 1)
      * - shading
        - |string|
        - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
@@ -160,6 +163,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                              "or an integer >= 2")
         self.initial_step = self._float(props, "initial_step", pre["initial_step"], lo=0.0, hi=1e4)
         self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
+        self.near_step = self._float(props, "near_step", 1.0, lo=1e-2, hi=16.0)
         self.sphere_cones = self._int(props, "sphere_cones", 8)
         if not 2 <= self.sphere_cones <= 64:
             raise ValueError(f"gaussian_cone: sphere_cones={self.sphere_cones}; accepted: 2..64")
@@ -289,11 +293,11 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             for i, s in enumerate(suns):
                 wanted.append((f"sun{i}", max(s.half_angle_deg, self.shadow_min_angle), self.shadow_split, b.L_sh))
         table_key = self._key(medium_key, wanted, self.initial_step, self.near_field, self.amplitude,
-                              self.analytic_first)
+                              self.analytic_first, self.near_step)
 
         def build_tables():
             t = DeviceTables()
-            near_step = 0.5 * float(min(grid.spacing_xyz))
+            near_step = self.near_step * float(min(grid.spacing_xyz))
             for name, ha, split, length in wanted:
                 t.add(name, ha, split, length, b.pyr.sigma0, b.pyr.n_levels, self.initial_step * b.pyr.sigma0,
                       self.near_field, self.amplitude, self.analytic_first, near_step)
