@@ -259,7 +259,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         b.step = self.step_size * float(min(grid.spacing_xyz))
         b.lobes = None
         if env is not None and not self.emission_absorption:
-            b.lobes = ambient_lobes(grid.medium, self.sphere_cones)
+            phase = grid.medium.phase_function()
+            b.lobes = self._cached("lobes", self._key(id(phase), str(phase), self.sphere_cones),
+                                   lambda: ambient_lobes(grid.medium, self.sphere_cones))
         medium_key = self._key(grid.sigma_t, grid.box_min, grid.box_max, self.pyramid_resolution,
                                self.pyramid_mode)
 
@@ -277,7 +279,6 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             return DevicePyramid(pyr, b.box), occ
 
         b.pyr, b.occ = self._cached("pyramid", medium_key, build_pyr)
-        b.occ = b.occ if self.empty_space_block else None
 
         diag = grid.diagonal
         # nothing occludes beyond the box: a longer cone than its diagonal traces nothing more
@@ -322,10 +323,12 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         if suns:
             def build_shadow():
                 def fn(p, active):
-                    return [self._cone(b, f"sun{i}", b.medium, p,
-                                               mi.Vector3f(*b.suns[i].to_light),
-                                               dr.minimum(b.box.exit_distance(p, mi.Vector3f(*b.suns[i].to_light)),
-                                                          opaque(b.L_sh)), active) for i in suns]
+                    out = []
+                    for i in suns:
+                        d = mi.Vector3f(*b.suns[i].to_light)
+                        dist = dr.minimum(b.box.exit_distance(p, d), opaque(b.L_sh))
+                        out.append(self._cone(b, f"sun{i}", b.medium, p, d, dist, active))
+                    return out
                 tex = cache.build("shadow", fn, len(suns), occupied)
                 dr.eval(tex.tensor())
                 return tex
