@@ -30,8 +30,8 @@ FIGURES = {
                        [("sat", "sat", {}), ("voxel_cone", "voxel_cone", {}), ("cone_mc", "cone_mc", {"rays": 16}),
                         ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
                         ("ours", "gaussian_cone", {"preset": "improved"})]),
-    "ao_shadows": (["bonsai", "backpack", "foot"],
-                   [("cone_mc", "cone_mc", {"rays": 16}), ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
+    "ao_shadows": (["bonsai", "backpack", "foot"],  # cone_mc with 4 rays: its sky term is costly
+                   [("cone_mc", "cone_mc", {"rays": 4}), ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
                     ("ours", "gaussian_cone", {"preset": "improved"})]),
 }
 
@@ -125,6 +125,7 @@ def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progres
                     state["rows"][key] = row
                     images.append(img)
                     save()
+                    write_tables(state, out)  # the tables so far: a stopped run still leaves them
                     if progress:
                         print(f"{key}: rel RMSE {row['rel_rmse']:.3f}, warm {row['warm_s']:.2f} s", flush=True)
                 labels.append(label)
@@ -140,9 +141,15 @@ def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progres
                     eq["cone_mc"] = _equal_time(cfg, scene, budget, ref, "cone_mc", {"rays": 4})
                 state["equal_time"][ekey] = eq
                 save()
-    with atomic_write(out / "README.md") as tmp:
-        Path(tmp).write_text(format_tables(state))
+    write_tables(state, out)
     return state
+
+
+def write_tables(state, out=OUT):
+    from ..images import atomic_write
+
+    with atomic_write(Path(out) / "README.md") as tmp:
+        Path(tmp).write_text(format_tables(state))
 
 
 def format_tables(state) -> str:

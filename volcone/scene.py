@@ -12,8 +12,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -265,14 +263,9 @@ def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=No
     for name, em in _emitter_dicts(cfg.lighting).items():
         parts.append(_xml_plugin("emitter", em, "    ", name=None))
     parts.append("</scene>\n")
+    from .images import atomic_write
+
     out = folder / "scene.xml"
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".scene.", suffix=".xml")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write("\n".join(parts))
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(out) as tmp:
+        Path(tmp).write_text("\n".join(parts))
     return out

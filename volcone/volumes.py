@@ -16,7 +16,6 @@ import gzip
 import json
 import os
 import struct
-import tempfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -329,16 +328,12 @@ def write_vol(path: str | os.PathLike, array, bbox_min=(0.0, 0.0, 0.0), bbox_max
     z, y, x, c = a.shape
     header = _VOL_HEADER.pack(b"VOL", _VOL_VERSION, _VOL_FLOAT32, x, y, z, c, *lo, *hi)
     payload = np.ascontiguousarray(a, dtype="<f4").tobytes()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
+    from .images import atomic_write
+
+    with atomic_write(path) as tmp:
+        with open(tmp, "wb") as f:
             f.write(header)
             f.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
