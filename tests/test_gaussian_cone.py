@@ -124,3 +124,18 @@ def test_isotropic_lobe_under_the_sky_uses_sphere_cones():
                             spp=4096), np.float64).mean()
     print(f"isotropic sky: gaussian_cone {gc:.4f}, volpath {vp:.4f}")
     assert abs(gc / vp - 1) < 0.2
+
+
+@pytest.mark.parametrize("split,tol", [(3, 0.05), (7, 0.02)])
+def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
+    """improved preset, optical thickness 0.5-10, half-angles 5-60 degrees (measured: split 3 within 4 %,
+    split 7 within 1 %); the table is printed for the README."""
+    rows = []
+    for tau, d in ((0.05, 10.0), (0.2, 10.0), (1.0, 10.0)):
+        for ha in (5.0, 20.0, 60.0):
+            cf = slab_ao_closed_form(tau, d, 0.8, ha)
+            v = centre_value(_render(slab_scene(tau, d, 0.8, "ao", ha), preset="improved", split=split,
+                                     hide_emitters=True))
+            rows.append((tau, ha, v / cf))
+    print(f"\nimproved split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r in rows))
+    assert all(abs(r - 1) < tol for _, _, r in rows), rows
