@@ -4,13 +4,18 @@ from __future__ import annotations
 import numpy as np
 
 
-def error_chain(exc) -> str:
-    """All messages of an exception and its causes (mi.render wraps a plugin's own error)."""
+def exception_chain(exc) -> list[BaseException]:
+    """An exception and its causes, outermost first (mi.render wraps a plugin's own error)."""
     out = []
-    while exc is not None:
-        out.append(str(exc))
+    while exc is not None and exc not in out:
+        out.append(exc)
         exc = exc.__cause__ or exc.__context__
-    return " | ".join(out)
+    return out
+
+
+def error_chain(exc) -> str:
+    """All messages of an exception and its causes, joined."""
+    return " | ".join(str(e) for e in exception_chain(exc))
 
 
 def render_with(plugin: str, scene, spp=4, seed=0, **params) -> np.ndarray:

@@ -27,16 +27,12 @@ from volcone.config import ConfigError, from_dict, load_config
 REPO = Path(__file__).resolve().parent.parent
 
 
+from helpers import exception_chain as chain  # noqa: E402
+
 def xfail(reason):
     return pytest.mark.xfail(strict=True, reason=reason)
 
 
-def chain(exc) -> list[BaseException]:
-    out = []
-    while exc is not None and exc not in out:
-        out.append(exc)
-        exc = exc.__cause__ or exc.__context__
-    return out
 
 
 def plugin_error(exc) -> str:

@@ -38,7 +38,7 @@ HYPO = settings(max_examples=6, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
-from helpers import error_chain  # noqa: E402
+from helpers import error_chain, exception_chain as chain  # noqa: E402
 
 
 def xfail(reason):
@@ -158,12 +158,6 @@ def render(scene, name, spp=2, seed=0, **params):
     return np.array(img, np.float64)[..., :3]
 
 
-def chain(exc) -> list[BaseException]:
-    out = []
-    while exc is not None and exc not in out:
-        out.append(exc)
-        exc = exc.__cause__ or exc.__context__
-    return out
 
 
 def clean_refusal(exc, must_name=None) -> str | None:
