@@ -107,13 +107,14 @@ class DeviceTables:
     rows: dict = field(default_factory=lambda: {k: [] for k in ("pos", "level", "amp", "weight")})
 
     def add(self, name, half_angle, split, length, sigma0, n_levels, initial_step, near_field, amplitude,
-            analytic_first, near_step):
+            analytic_first, near_step, r_sigma=2.0):
         near = 0.0
         if near_field > 0:
             # until the radius reaches near_field sigma_0, and at least 3 sigma_0 out, so that the first
             # Gaussian sample does not reach back over the apex
             near = min(max(near_field / math.tan(math.radians(half_angle)), 3.0) * sigma0, length)
-        t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near))
+        t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near),
+                             r_sigma=r_sigma)
         level = np.minimum(np.asarray(t.level, np.int64), n_levels - 1)
         amp = np.asarray(t.amplitude, float) if amplitude == "paper" else np.ones(len(level))
         weight = np.asarray(t.weight, float).copy()
@@ -141,9 +142,12 @@ class DeviceTables:
 def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None):
     """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
 
-    Midpoint steps of at most spec.near / spec.n_near; with `kappa`, also of at most kappa / sigma_t, so
-    that the thin dense layer around the apex (where the light scattered) is resolved; with an occupancy
-    grid `occ`, empty blocks are leapt over (a thin shadow cone's near field is most of its length)."""
+    Simpson steps of at most spec.near / spec.n_near (two lookups a step: the end value is carried into the
+    next step); with `kappa`, also of at most kappa / sigma_t, so that the thin dense layer around the apex
+    (where the light scattered) is resolved: along a ray the trilinear extinction is a cubic inside a voxel,
+    which the midpoint rule misses by a large fraction where a dense surface rises; with an occupancy grid
+    `occ`, empty blocks are leapt over (a thin shadow cone's near field is most of its length). The march
+    stops once the depth reaches TAU_OPAQUE, as the Gaussian samples do."""
     h = opaque(spec.near / spec.n_near)
     end = dr.minimum(max_dist, opaque(spec.near))
     h_min = 1e-3 * h
@@ -153,37 +157,83 @@ def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=N
         mei.p = p + s * axis
         return medium.get_scattering_coefficients(mei, active)[2][0]
 
-    def cond(s, tau):
-        return active & (s < end)
+    def cond(s, tau, s_a):
+        return active & (s < end) & (tau < TAU_OPAQUE)  # nothing gets through beyond: stop
 
     ray = mi.Ray3f(p, axis)
 
-    def body(s, tau):
+    def body(s, tau, s_a):
         if occ is not None:
             empty, s_exit = occ.empty_exit(ray, s, active)
+            leap = empty & (s_exit > s)
             s = dr.select(empty, dr.minimum(s_exit, end), s)
+            s_a = dr.select(leap, sig(s), s_a)
         seg = dr.maximum(dr.minimum(h, end - s), 0.0)
         if kappa is not None:
-            seg = dr.maximum(dr.minimum(seg, kappa / dr.maximum(sig(s), 1e-30)), dr.minimum(h_min, end - s))
-        return s + seg, tau + sig(s + 0.5 * seg) * seg
+            seg = dr.maximum(dr.minimum(seg, kappa / dr.maximum(s_a, 1e-30)), dr.minimum(h_min, end - s))
+        s_m, s_b = sig(s + 0.5 * seg), sig(s + seg)
+        return s + seg, tau + seg * (s_a + 4 * s_m + s_b) / 6, s_b
 
-    _, tau = dr.while_loop((mi.Float(0.0), mi.Float(0.0)), cond, body, labels=("s", "tau"), label="near_field")
+    state = (mi.Float(0.0), mi.Float(0.0), sig(mi.Float(0.0)))
+    _, tau, _ = dr.while_loop(state, cond, body, labels=("s", "tau", "s_a"), label="near_field")
     return tau
 
 
+R2 = (0.7548776662466927, 0.5698402909980532)  # the R2 low-discrepancy sequence's step
+
+
+def _frac(x):
+    return x - dr.floor(x)
+
+
+def cell_directions(frame, theta, n, u, rotation):
+    """One direction in each of the n cells of the cosine-weighted cone of half-angle theta about frame.n.
+
+    The cells carry the split's weights (METHOD 1.7): for 3, three 120 degree sectors (1/3 each); for 7, a
+    central disk of weight 1 / (1 + 6 cos a7) and six 60 degree sectors of the ring (cos a7 / (1 + 6 cos
+    a7) each), each centred on its sub-cone's azimuth (+ rotation); for 1, the whole cone. Inside a cell
+    the direction is uniform in (azimuth, sin^2 of the polar angle), i.e. cosine-weighted; `u` is a 2D
+    uniform sample, shifted for each cell by the R2 sequence."""
+    s2 = math.sin(theta) ** 2
+    w0 = 1.0 / (1.0 + 6.0 * math.cos(SPLIT_TILT[7] * theta)) if n == 7 else 0.0
+    cells = {1: [(0.0, 360.0, 0.0, 1.0)], 3: [(a, 120.0, 0.0, 1.0) for a in AZIMUTHS_DEG[3]],
+             7: [(0.0, 360.0, 0.0, w0)] + [(a, 60.0, w0, 1.0) for a in AZIMUTHS_DEG[7]]}[n]
+    out = []
+    for c, (az, width, r0, r1) in enumerate(cells):
+        u1, u2 = _frac(u[0] + c * R2[0]), _frac(u[1] + c * R2[1])
+        phi = rotation + math.radians(az) + (u1 - 0.5) * math.radians(width)
+        sin_t = dr.sqrt(opaque(s2) * (r0 + (r1 - r0) * u2))
+        sp, cp = dr.sincos(phi)
+        out.append(frame.to_world(mi.Vector3f(sin_t * cp, sin_t * sp, dr.safe_sqrt(1 - sin_t * sin_t))))
+    return out
+
+
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
-                       kappa=None, split_near=False, occ=None):
+                       kappa=None, split_near=False, occ=None, sample=None):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
-    transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one."""
+    transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
+
+    With `sample` (a 2D uniform sample per lane) the split pattern is turned about the axis by a random
+    angle, and each sub-cone's near field runs along a random direction of its cell of the cone
+    (:func:`cell_directions`) instead of its axis: the near field, where the medium is marched unfiltered,
+    becomes an unbiased estimate of the cone's transmittance there (a homogeneous slab is then exact at
+    any half-angle), and the fixed directions of the split, a bias of every pixel, turn into noise that
+    averages over the pixel's samples."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
+    rotation = None if sample is None else sample[0] * (2 * math.pi)
 
     def sub_dirs(n):
         tilt = SPLIT_TILT[n] * theta
         st, ct = opaque(math.sin(tilt)), opaque(math.cos(tilt))
-        dirs = [frame.to_world(mi.Vector3f(st * math.cos(math.radians(a)), st * math.sin(math.radians(a)), ct))
-                for a in AZIMUTHS_DEG[n]]
+        dirs = []
+        for a in AZIMUTHS_DEG[n]:
+            if rotation is None:
+                c, s = math.cos(math.radians(a)), math.sin(math.radians(a))
+            else:
+                s, c = dr.sincos(rotation + math.radians(a))
+            dirs.append(frame.to_world(mi.Vector3f(st * c, st * s, ct)))
         return dirs if n == 3 else [axis] + dirs
 
     def run(j0, j1, dirs, acc, last, prev):
@@ -217,12 +267,18 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # a wide cone's near field is not its axis alone: march each sub-cone's axis, and trace the whole
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
+        near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
         L = opaque(t.length)
         acc = [near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), L), active, kappa, occ)
-               for d in dirs]
+               for d in near]
         acc, last, prev = run(t.start, t.end, dirs, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
-    tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ) if t.n_near > 0 else zero
+    if t.n_near > 0 and sample is not None:
+        d = cell_directions(frame, theta, 1, sample, rotation)[0]
+        tau0 = near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length)), active,
+                                kappa, occ)
+    else:
+        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ) if t.n_near > 0 else zero
     acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
     if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
         acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)
