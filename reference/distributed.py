@@ -79,8 +79,9 @@ def _worker_scene(desc: Mapping) -> tuple:
     cfg = from_dict(desc["config"], desc["source"])
     res = tuple(desc["resolution"])
     # Exactly volcone.render.reference_for's scene, so in-process and cluster batches are the same images.
-    scene_integ = gt._load_scene(lambda: load_scene(cfg, spp=1, resolution=res, integrator=None),
-                                 desc["hide_emitters"])
+    scene_integ = gt._load_scene(
+        lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
+        desc["hide_emitters"])
     _worker_scenes[tag] = scene_integ
     while len(_worker_scenes) > _WORKER_SCENES_MAX:
         _worker_scenes.popitem(last=False)

@@ -557,6 +557,12 @@ def _load_scene(scene_fn, hide_emitters):
     scene = scene_fn()
     if not isinstance(scene, mi.Scene):
         raise ValueError(f"render_reference: scene_fn() must return a mitsuba.Scene, got {type(scene).__name__}")
+    sampler = scene.sensors()[0].sampler().class_name()
+    if sampler != "IndependentSampler":
+        # batches are independent estimates only with independent samples (and the cache key assumes it)
+        raise ValueError(f"render_reference: the scene's sampler is {sampler}; accepted: 'independent' (a "
+                         "reference averages independent batches; volcone.scene.load_scene(..., "
+                         "sampler='independent'))")
     return scene, mi.load_dict(integrator_dict(hide_emitters))
 
 

@@ -150,6 +150,7 @@ BAD = {
     "resolution floats": (with_("camera", resolution=[16.0, 16]), ["[camera] resolution"]),
     "resolution a string": (with_("camera", resolution="16x16"), ["[camera] resolution"]),
     "resolution 3 numbers": (with_("camera", resolution=[16, 16, 3]), ["[camera] resolution"]),
+    "sampler unknown": (with_("camera", sampler="sobol"), ["[camera] sampler", "sobol", "multijitter"]),
     "ambient a string": (with_("lighting", ambient="1"), ["[lighting] ambient"]),
     "model unknown": (with_("lighting", model="sun"), ["[lighting] model", "sun", "shadow"]),
     "hide_emitters a string": (with_("lighting", hide_emitters="false"), ["[lighting] hide_emitters"]),

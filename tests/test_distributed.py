@@ -49,7 +49,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def batches(cfg):
     """In-process batch images of seeds 0..23 (float32, (16, 16, 3))."""
-    scene = load_scene(cfg, spp=1, resolution=RES, integrator=None)
+    scene = load_scene(cfg, spp=1, resolution=RES, integrator=None, sampler="independent")  # as reference_for
     integ = mi.load_dict(gt.integrator_dict(cfg.lighting["hide_emitters"]))
     return [gt._render_batch(scene, integ, SPB, seed) for seed in range(24)]
 
@@ -125,7 +125,7 @@ def test_cache_interchangeable_with_groundtruth(cluster, cfg, batches, tmp_path)
 
     def scene_fn():
         calls.append(1)
-        return load_scene(cfg, spp=1, resolution=RES, integrator=None)
+        return load_scene(cfg, spp=1, resolution=RES, integrator=None, sampler="independent")
 
     cont = gt.render_reference(scene_fn, reference_payload(cfg, RES), tmp_path / "b", spp_per_batch=SPB,
                                max_spp=8 * SPB, progress=False)

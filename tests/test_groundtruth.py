@@ -308,6 +308,11 @@ def test_bad_arguments_and_quiet_mode(tmp_path, capsys):
             run(tmp_path, **kw)
     with pytest.raises(ValueError, match="mitsuba.Scene"):
         run(tmp_path, max_spp=4, scene_fn=lambda: "not a scene")
+
+    stratified = {"type": "scene", "sensor": {"type": "perspective", "sampler": {"type": "multijitter"},
+                                              "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
+    with pytest.raises(ValueError, match="sampler is MultijitterSampler.*accepted: 'independent'"):
+        run(tmp_path, max_spp=4, scene_fn=lambda: mi.load_dict(stratified))
     capsys.readouterr()
     run(tmp_path, max_spp=8)
     out = capsys.readouterr()

@@ -261,3 +261,21 @@ def test_xml_refuses_unwritable_parameter(tmp_path):
     with pytest.raises(ConfigError, match="bad_param"):
         write_scene_xml(small(cone={"bad_param": [1, 2]}), tmp_path, resolution=RES)
     assert not (tmp_path / "scene.xml").exists()
+
+
+def test_sampler_of_the_config_and_of_the_references():
+    """Approximations render with the config's sampler (multijitter by default); references always with
+    the independent one, and the sampler is not part of a reference's key."""
+    from volcone.config import load_config
+    from volcone.render import reference_payload
+    from volcone.scene import load_scene
+
+    cfg = load_config("engine").replace(volume={"resample": [8, 8, 4]})
+    assert load_scene(cfg, resolution=(4, 4), integrator=None).sensors()[0].sampler().class_name() == \
+        "MultijitterSampler"
+    ind = cfg.replace(camera={"sampler": "independent"})
+    assert load_scene(ind, resolution=(4, 4), integrator=None).sensors()[0].sampler().class_name() == \
+        "IndependentSampler"
+    assert load_scene(cfg, resolution=(4, 4), integrator=None, sampler="independent").sensors()[0] \
+        .sampler().class_name() == "IndependentSampler"
+    assert reference_payload(cfg, (4, 4)) == reference_payload(ind, (4, 4))

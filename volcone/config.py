@@ -23,13 +23,15 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "transfer": {"kind": "opacity", "values": None, "alpha": None, "extinction": None, "color": None,
                  "density_scale": 1.0, "name": ""},
     "camera": {"azimuth": 30.0, "elevation": 20.0, "distance": 2.4, "fov": 35.0, "up": [0.0, 0.0, 1.0],
-               "resolution": [512, 512], "target": [0.0, 0.0, 0.0]},
+               "resolution": [512, 512], "target": [0.0, 0.0, 0.0], "sampler": "multijitter"},
     "lighting": {"model": "ao", "ambient": 1.0, "ao_half_angle": 20.0, "sun_direction": [-0.5, -0.3, -1.0],
                  "sun_half_angle": 2.0, "sun_irradiance": 4.0 * math.pi, "cone_weight": 0.5,
                  "hide_emitters": True},
     "cone": {},  # passed through to the gaussian_cone integrator as XML parameters
     "reference": {"spp_per_batch": 64, "max_spp": 4096, "target_rel_noise": 0.0},
 }
+# Mitsuba's samplers, for the renders of the approximations; volpath references always use "independent"
+SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
 TOP_KEYS = ("name", "description", "paper") + tuple(DEFAULTS)
 
 
@@ -144,6 +146,9 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     if sum(x * x for x in c["up"]) == 0:
         raise ConfigError(f"{w('camera', 'up')}: must not be the zero vector")
     c["target"] = _check_vec(w("camera", "target"), c["target"], 3)
+    if c["sampler"] not in SAMPLERS:
+        raise ConfigError(f"{w('camera', 'sampler')}: {c['sampler']!r}; accepted: {list(SAMPLERS)} (Mitsuba "
+                          "samplers; stratified ones round the spp up to a square)")
     res = c["resolution"]
     if (not isinstance(res, (list, tuple)) or len(res) != 2
             or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 16384 for x in res)):

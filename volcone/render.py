@@ -55,6 +55,7 @@ def reference_payload(cfg: Config, resolution) -> dict:
     d.pop("description", None)
     d.pop("paper", None)
     d["camera"]["resolution"] = list(resolution)
+    d["camera"].pop("sampler", None)  # references always use the independent sampler
     return d
 
 
@@ -68,7 +69,7 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
     res = tuple(resolution or cfg.camera["resolution"])
     r = cfg.reference
     return render_reference(
-        lambda: load_scene(cfg, spp=1, resolution=res, integrator=None),
+        lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
         reference_payload(cfg, res),
         cache_root=cache_root or (cache_dir() / "reference"),
         spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],

@@ -147,8 +147,9 @@ def integrator_dict(cfg: Config, integrator: str = "gaussian_cone", **params) ->
 
 
 def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | None = "gaussian_cone",
-               grids=None) -> dict:
-    """A dict for ``mi.load_dict`` (the variant must be set and volcone registered)."""
+               grids=None, sampler: str | None = None) -> dict:
+    """A dict for ``mi.load_dict`` (the variant must be set and volcone registered); ``sampler`` overrides
+    the config's ``camera.sampler`` (the references use ``independent``)."""
     import mitsuba as mi
 
     sigma_t, albedo, world = check_grids(grids) if grids is not None else medium_grids(cfg)
@@ -164,7 +165,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
                    "to_world": T().look_at(origin=origin, target=target, up=up),
                    "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
                             "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                   "sampler": {"type": "independent", "sample_count": int(spp)}},
+                   "sampler": {"type": sampler or cfg.camera["sampler"], "sample_count": int(spp)}},
         "volume": {"type": "cube", "to_world": T().scale(half), "bsdf": {"type": "null"},
                    "interior": {"type": "heterogeneous", "scale": 1.0,
                                 "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(sigma_t[..., None]),
@@ -179,10 +180,11 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
     return scene
 
 
-def load_scene(cfg: Config, spp: int = 4, resolution=None, integrator: str | None = "gaussian_cone"):
+def load_scene(cfg: Config, spp: int = 4, resolution=None, integrator: str | None = "gaussian_cone",
+               sampler: str | None = None):
     import mitsuba as mi
 
-    return mi.load_dict(scene_dict(cfg, spp=spp, resolution=resolution, integrator=integrator))
+    return mi.load_dict(scene_dict(cfg, spp=spp, resolution=resolution, integrator=integrator, sampler=sampler))
 
 
 # ---------------------------------------------------------------- XML
@@ -246,7 +248,7 @@ def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=No
         <float name="fov" value="{cfg.camera['fov']!r}"/>
         <string name="fov_axis" value="smaller"/>
         <transform name="to_world"><lookat origin="{f(origin)}" target="{f(target)}" up="{f(up)}"/></transform>
-        <sampler type="independent"><integer name="sample_count" value="{int(spp)}"/></sampler>
+        <sampler type="{cfg.camera['sampler']}"><integer name="sample_count" value="{int(spp)}"/></sampler>
         <film type="hdrfilm"><integer name="width" value="{int(width)}"/><integer name="height" value="{int(height)}"/>
             <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
     </sensor>''',
