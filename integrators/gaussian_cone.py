@@ -8,7 +8,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_kernels import Box, DevicePyramid, DeviceTables, cone_transmittance, opaque
+from .cone_kernels import R2, Box, DevicePyramid, DeviceTables, cone_transmittance, opaque
 from .light_cache import LightCache
 from .occupancy import Occupancy
 from .pyramid import build_pyramid
@@ -30,6 +30,21 @@ PRESETS = {
     "improved": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="paper", near_field=2.0,
                      analytic_first=False, termination=0.01, shading="steps", max_step_depth=0.5,
                      split_near_field=True),
+    # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
+    # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
+    # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
+    # points; its cost no longer grows with the steps through matter):
+    # (1) unit amplitude: a uniform medium gets its own optical depth (the paper's 2 (p_r sigma / r)^2 is
+    #     0.46-1.27 of it); (2) r_c = 4 sigma instead of 2 sigma: every Gaussian's 2 sigma support stays
+    #     inside its (sub-)cone, so a surface the cone passes by does not leak into it (the darkening of
+    #     oblique surfaces); (3) each sub-cone's near field along a random direction of its cell of the
+    #     cone, the split pattern turned by a random angle: the unfiltered near field is then an unbiased
+    #     estimate (a homogeneous slab is exact at any half-angle) and the split's fixed directions become
+    #     noise. Measured against volpath: the lowest error of the presets at about the paper's time or less
+    #     (README, Accuracy).
+    "sampled": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="unit", near_field=2.0,
+                    analytic_first=False, termination=0.01, shading="sampled", shading_points=2,
+                    max_step_depth=0.5, split_near_field=True, r_sigma=4.0, cone_sampling=True),
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
@@ -55,7 +70,9 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
      * - preset
        - |string|
        - ``paper`` (faithful to Campagnolo & Celes 2019, METHOD.md), ``improved`` (the paper plus an
-         unfiltered near field at the apex) or ``accurate`` (experimental; see README). (Default: ``improved``)
+         unfiltered near field at the apex and adaptive primary steps), ``sampled`` (the improved cone with
+         unit amplitude, r_c = 4 sigma, a sampled near field and stratified shading points; the most
+         accurate and the fastest, see README) or ``accurate`` (experimental). (Default: ``sampled``)
      * - split
        - |int|
        - Cone splitting of the ambient-occlusion cone: 1, 3 or 7 sub-cones. (Default: 3)
@@ -94,14 +111,28 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - |bool|
        - For a split cone, march the near field along each sub-cone's axis and trace the table in the final
          split state, instead of along the cone's axis. (Default: preset's)
+     * - r_sigma
+       - |float|
+       - Level threshold of the sample table, r_c = r_sigma sigma (METHOD 1.6): a sample's Gaussian width
+         sigma is at least r / r_sigma for a (sub-)cone radius r. The paper: 2; 4 keeps every Gaussian's
+         2 sigma support inside its cone. (Default: preset's)
+     * - cone_sampling
+       - |bool|
+       - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each
+         sub-cone's near field along a random direction of its cell of the cone (cosine-weighted), instead
+         of its axis. (Default: preset's)
      * - near_step
        - |float|
        - Largest step of the near-field march, in voxels (dense matter shortens it, see max_step_depth). (Default: 1)
      * - shading
        - |string|
        - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
-         ``sampled``: march the primary ray for its transmittance only, then evaluate the cones once per
-         pixel sample at a scattering point drawn from T(t) sigma_t(t), weighted by 1 - T. (Default: preset's)
+         ``sampled``: march the primary ray for its optical depth only, then evaluate the cones at
+         ``shading_points`` scattering points per pixel sample, at stratified quantiles of T(t) sigma_t(t),
+         each weighted (1 - T) / K. (Default: preset's)
+     * - shading_points
+       - |int|
+       - K, the number of shading points per pixel sample with ``shading=sampled``: 1..256. (Default: preset's)
      * - pyramid_mode
        - |string|
        - ``opacity`` (the paper: filter 1 - exp(-tau), then -ln(1 - .)) or ``extinction`` (filter tau
@@ -146,7 +177,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        self.preset = props.get("preset", "improved")
+        self.preset = props.get("preset", "sampled")
         if self.preset not in PRESETS:
             raise ValueError(f"gaussian_cone: preset={self.preset!r}; accepted: {sorted(PRESETS)}")
         pre = PRESETS[self.preset]
@@ -164,6 +195,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         self.initial_step = self._float(props, "initial_step", pre["initial_step"], lo=0.0, hi=1e4)
         self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
         self.near_step = self._float(props, "near_step", 1.0, lo=1e-2, hi=16.0)
+        self.r_sigma = self._float(props, "r_sigma", pre.get("r_sigma", 2.0), lo=0.5, hi=16.0)
         self.sphere_cones = self._int(props, "sphere_cones", 8)
         if not 2 <= self.sphere_cones <= 64:
             raise ValueError(f"gaussian_cone: sphere_cones={self.sphere_cones}; accepted: 2..64")
@@ -180,6 +212,10 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         if self.shading not in ("steps", "sampled"):
             raise ValueError(f"gaussian_cone: shading={self.shading!r}; accepted: 'steps' (light every primary "
                              "step, the paper) or 'sampled' (one scattering point per pixel sample)")
+        self.shading_points = self._int(props, "shading_points", pre.get("shading_points", 1))
+        if not 1 <= self.shading_points <= 256:
+            raise ValueError(f"gaussian_cone: shading_points={self.shading_points}; accepted: 1..256")
+        self.cone_sampling = bool(props.get("cone_sampling", pre.get("cone_sampling", False)))
         self.emission_absorption = bool(props.get("emission_absorption", False))
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.pyramid_mode = props.get("pyramid_mode", pre["pyramid_mode"])
@@ -294,14 +330,14 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             for i, s in enumerate(suns):
                 wanted.append((f"sun{i}", max(s.half_angle_deg, self.shadow_min_angle), self.shadow_split, b.L_sh))
         table_key = self._key(medium_key, wanted, self.initial_step, self.near_field, self.amplitude,
-                              self.analytic_first, self.near_step)
+                              self.analytic_first, self.near_step, self.r_sigma)
 
         def build_tables():
             t = DeviceTables()
             near_step = self.near_step * float(min(grid.spacing_xyz))
             for name, ha, split, length in wanted:
                 t.add(name, ha, split, length, b.pyr.sigma0, b.pyr.n_levels, self.initial_step * b.pyr.sigma0,
-                      self.near_field, self.amplitude, self.analytic_first, near_step)
+                      self.near_field, self.amplitude, self.analytic_first, near_step, self.r_sigma)
             return t.upload()
 
         b.tables = self._cached("tables", table_key, build_tables)
@@ -360,23 +396,23 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
 
     # ------------------------------------------------------------ lighting (traced into the kernel)
 
-    def _cone(self, b, name, medium, p, axis, max_dist, active):
+    def _cone(self, b, name, medium, p, axis, max_dist, active, sample=None):
         kappa = opaque(self.max_step_depth) if math.isfinite(self.max_step_depth) else None
         return cone_transmittance(b.pyr, b.tables, name, medium, p, axis, max_dist, active, kappa,
-                                  self.split_near_field, b.occ)
+                                  self.split_near_field, b.occ, sample)
 
     def _env_radiance(self, b, d, active):
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.wi = -d
         return b.env.eval(si, active)
 
-    def _ambient(self, b, p, wi, active):
+    def _ambient(self, b, p, wi, active, sample=None):
         """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones."""
         S = mi.Color3f(0.0)
         L_ao = opaque(b.L_ao)
         if "ao" in b.tables.specs:
             dist = dr.minimum(b.box.exit_distance(p, wi), L_ao)
-            T = self._cone(b, "ao", b.medium, p, wi, dist, active)
+            T = self._cone(b, "ao", b.medium, p, wi, dist, active, sample)
             S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active) * T
         elif b.lobes.cone_weight > 0:  # occlusion_distance = 0: nothing occludes
             S += opaque(b.lobes.cone_weight) * self._env_radiance(b, wi, active)
@@ -390,7 +426,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             def body(k, S):
                 d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, b.sph_dir[c], k) for c in range(3))))
                 dist = dr.minimum(b.box.exit_distance(p, d), L_ao)
-                T = self._cone(b, "sphere", b.medium, p, d, dist, active)
+                T = self._cone(b, "sphere", b.medium, p, d, dist, active, sample)
                 return k + 1, S + dr.gather(mi.Float, b.sph_w, k) * self._env_radiance(b, d, active) * T
 
             _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
@@ -400,7 +436,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                 S += opaque(w) * self._env_radiance(b, frame.to_world(mi.Vector3f(*b.lobes.sphere_dirs[k])), active)
         return S
 
-    def _inscattered(self, b, p, wi, active):
+    def _inscattered(self, b, p, wi, active, sample=None):
         """Radiance scattered toward wi at p per unit albedo: lobes x lights x cone transmittance."""
         if self.emission_absorption:
             return mi.Color3f(1.0)
@@ -410,7 +446,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                 a = b.cache.lookup("ambient", p)
                 S += mi.Color3f(a[0], a[1], a[2])
             else:
-                S += self._ambient(b, p, wi, active)
+                S += self._ambient(b, p, wi, active, sample)
         suns = list(range(len(b.suns)))
         if suns:
             ctx = mi.PhaseFunctionContext(None)
@@ -432,7 +468,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
                     T = cached[slot[i]]
                 else:
                     dist = dr.minimum(b.box.exit_distance(p, d), L_sh)
-                    T = self._cone(b, f"sun{i}", b.medium, p, d, dist, lit)
+                    T = self._cone(b, f"sun{i}", b.medium, p, d, dist, lit, sample)
                 power = mi.Color3f(*(opaque(c) for c in s.power))
                 S += dr.select(lit, power * pv * T, 0.0)
         return S
@@ -522,45 +558,101 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         t, _, T, L = dr.while_loop(state, cond, body, labels=("t", "t_grid", "T", "L"), label="primary")
         return L, T
 
-    def _optical_depth_march(self, b, ray, t0, t1, active, tau_star=None):
-        """March optical depth from t0; with tau_star, stop in the step where it is reached.
+    def _optical_depth_march(self, b, ray, t0, t1, active, tau_star=None, tau0=None):
+        """March optical depth from t0 (where it is tau0); with tau_star, stop where it is reached.
 
-        Returns (t at the start of the last step, tau before it, its length, its sigma_t, found)."""
+        Simpson steps of ``step_size`` voxels from t0, shortened (with ``max_step_depth``) so that a step's
+        optical depth stays below that value, empty blocks leapt over by whole steps. Returns (t, tau, found):
+        the start of the step in which tau_star is reached, the optical depth there and the point inside the
+        step where it is reached (the extinction taken as the parabola through the step's three values), and
+        whether it was; or the end of the march. Resuming from the returned start repeats the same steps."""
         h = opaque(b.step)
         tau_max = opaque(-math.log(max(self.termination, 1e-12)))
+        adaptive = math.isfinite(self.max_step_depth)
+        kappa = opaque(self.max_step_depth if adaptive else 1.0)
+        h_min = opaque(1e-3 * b.step)
 
-        def cond(t, tau, seg, sig, done):
+        def sig(t):
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = ray(t)
+            return b.medium.get_scattering_coefficients(mei, active)[2][0]
+
+        def cond(t, tau, s_a, x_t, done):
             return active & ~done & (t < t1) & (tau < tau_max)
 
-        def body(t, tau, seg, sig, done):
-            t = self._leap(b, ray, t, active, h)
+        def body(t, tau, s_a, x_t, done):
+            t_leap = self._leap(b, ray, t, active, h)
+            s_a = dr.select(t_leap > t, sig(t_leap), s_a)
+            t = t_leap
             seg = dr.maximum(dr.minimum(h, t1 - t), 0.0)
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = ray(t + 0.5 * seg)
-            _, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
-            sig = sigma_t[0]
-            tau_next = tau + sig * seg
-            done = (tau_next >= tau_star) & (seg > 0) if tau_star is not None else mi.Bool(False)
-            return dr.select(done, t, t + seg), dr.select(done, tau, tau_next), seg, sig, done
+            if adaptive:
+                seg = dr.minimum(seg, kappa / dr.maximum(s_a, 1e-30))
+                seg = dr.minimum(seg, kappa / dr.maximum(sig(t + 0.5 * seg), 1e-30))
+                seg = dr.maximum(seg, dr.minimum(h_min, t1 - t))
+            s_m, s_b = sig(t + 0.5 * seg), sig(t + seg)
+            d_tau = seg * (s_a + 4 * s_m + s_b) / 6
+            if tau_star is None:
+                return t + seg, tau + d_tau, s_b, x_t, mi.Bool(False)
+            done = (tau + d_tau >= tau_star) & (seg > 0)
+            # invert tau(x) = int_0^x q, q the parabola through (0, s_a), (seg/2, s_m), (seg, s_b): Newton
+            inv = 1 / dr.maximum(seg, 1e-30)
+            c = 2 * (s_a + s_b - 2 * s_m) * inv * inv
+            bq = (s_b - s_a) * inv - c * seg
+            want = tau_star - tau
+            x = seg * dr.clip(want / dr.maximum(d_tau, 1e-30), 0.0, 1.0)
+            for _ in range(2):
+                f = x * (s_a + x * (0.5 * bq + x * c / 3)) - want
+                q = s_a + x * (bq + x * c)
+                x = dr.clip(x - f / dr.maximum(q, 1e-6 * (s_a + s_m + s_b) + 1e-30), 0.0, seg)
+            return dr.select(done, t, t + seg), dr.select(done, tau, tau + d_tau), \
+                dr.select(done, s_a, s_b), t + x, done
 
-        state = (mi.Float(t0), mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Bool(False))
-        return dr.while_loop(state, cond, body, labels=("t", "tau", "seg", "sig", "done"), label="primary_tau")
+        state = (mi.Float(t0), mi.Float(0.0) if tau0 is None else mi.Float(tau0), sig(mi.Float(t0)),
+                 mi.Float(t0), mi.Bool(False))
+        t, tau, _, x_t, done = dr.while_loop(state, cond, body, labels=("t", "tau", "s_a", "x_t", "done"),
+                                             label="primary_tau")
+        return t, tau, x_t, done
 
     def _sample_scattering_point(self, b, sampler, ray, t0, t1, active):
-        """One lighting evaluation per pixel sample, at a point drawn from T(t) sigma_t(t) in the box."""
-        _, tau_tot, _, _, _ = self._optical_depth_march(b, ray, t0, t1, active)
+        """``shading_points`` lighting evaluations per pixel sample, at depths drawn from T(t) sigma_t(t).
+
+        The primary ray's scattering distribution in the box has the CDF (1 - T(t)) / (1 - T_tot); the K
+        points sit at its quantiles (k + xi) / K with one uniform xi per pixel sample (stratified), each
+        weighted (1 - T_tot) / K: an unbiased estimate of the single-scattering integral for any K, whose
+        points follow the opacity rather than a fixed step, so that a dense surface is lit where light
+        scatters in it and empty or transparent stretches cost nothing. The march toward each quantile
+        resumes where the previous one stopped."""
+        _, tau_tot, _, _ = self._optical_depth_march(b, ray, t0, t1, active)
         T_tot = dr.exp(-tau_tot)
-        u = sampler.next_1d(active)
-        tau_star = -dr.log(dr.maximum(1 - u * (1 - T_tot), 1e-30))
-        t, tau, seg, sig, found = self._optical_depth_march(b, ray, t0, t1, active, tau_star)
-        t_s = t + dr.clip((tau_star - tau) / dr.maximum(sig, 1e-30), 0.0, seg)
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = ray(t_s)
-        sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, active)
-        albedo = sigma_s / dr.maximum(sigma_t[0], 1e-30)
-        lit = active & found & (sigma_t[0] > 0) & (dr.max(albedo) > 0) & (T_tot < 1)
-        S = self._inscattered(b, mei.p, -ray.d, lit)
-        return dr.select(lit, (1 - T_tot) * albedo * S, 0.0), T_tot
+        opacity = 1 - T_tot
+        xi = sampler.next_1d(active)
+        u0 = sampler.next_2d(active) if self.cone_sampling else None
+        n = dr.opaque(mi.UInt32, self.shading_points)
+        inv_n = opaque(1.0 / self.shading_points)
+        wi = -ray.d
+        go = active & (T_tot < 1)
+
+        def cond(k, t, tau, L):
+            return go & (k < n)
+
+        def body(k, t, tau, L):
+            u = (mi.Float(k) + xi) * inv_n
+            tau_star = -dr.log(dr.maximum(1 - u * opacity, 1e-30))
+            # resumes at the start of the step in which the previous quantile was found
+            t, tau, t_s, found = self._optical_depth_march(b, ray, t, t1, go, tau_star, tau)
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = ray(t_s)
+            sigma_s, _, sigma_t = b.medium.get_scattering_coefficients(mei, go)
+            albedo = sigma_s / dr.maximum(sigma_t[0], 1e-30)
+            lit = go & found & (sigma_t[0] > 0) & (dr.max(albedo) > 0)
+            # the cones' 2D sample: the R2 sequence over the points of one pixel sample
+            u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
+            S = self._inscattered(b, mei.p, wi, lit, u)
+            return k + 1, t, tau, L + dr.select(lit, opacity * inv_n * albedo * S, 0.0)
+
+        state = (mi.UInt32(0), mi.Float(t0), mi.Float(0.0), mi.Color3f(0.0))
+        _, _, _, L = dr.while_loop(state, cond, body, labels=("k", "t", "tau", "L"), label="shading_points")
+        return L, T_tot
 
     def aov_names(self):
         return []

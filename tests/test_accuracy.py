@@ -11,11 +11,12 @@ import pytest
 from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_config
 
 # measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
-THRESHOLDS = {  # measured x 1.15 at 64 spp (paper 1.335 / 1.093 / 0.687; improved 0.174 / 0.136 / 0.099;
-    # accurate 0.427 / 0.213 / 0.221)
-    ("vis_male", "paper"): 1.54, ("engine", "paper"): 1.26, ("bonsai", "paper"): 0.79,
-    ("vis_male", "improved"): 0.20, ("engine", "improved"): 0.16, ("bonsai", "improved"): 0.114,
-    ("vis_male", "accurate"): 0.49, ("engine", "accurate"): 0.245, ("bonsai", "accurate"): 0.25,
+THRESHOLDS = {  # measured x 1.15 at 64 spp with the configs' multijitter sampler (paper 1.332 / 1.085 / 0.682;
+    # improved 0.119 / 0.077 / 0.085; sampled 0.092 / 0.063 / 0.068; accurate 0.360 / 0.090 / 0.200)
+    ("vis_male", "paper"): 1.53, ("engine", "paper"): 1.25, ("bonsai", "paper"): 0.78,
+    ("vis_male", "improved"): 0.137, ("engine", "improved"): 0.089, ("bonsai", "improved"): 0.098,
+    ("vis_male", "sampled"): 0.106, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.078,
+    ("vis_male", "accurate"): 0.414, ("engine", "accurate"): 0.104, ("bonsai", "accurate"): 0.23,
 }
 
 
@@ -31,7 +32,7 @@ def _errors(name, preset):
 
 
 @pytest.mark.parametrize("name", list(ACCURACY_CASES))
-@pytest.mark.parametrize("preset", ["paper", "improved", "accurate"])
+@pytest.mark.parametrize("preset", ["paper", "improved", "sampled", "accurate"])
 def test_relative_rmse_against_volpath(name, preset):
     m, ref = _errors(name, preset)
     print(f"{name} ({ACCURACY_CASES[name]}) {preset}: rel RMSE {m['rel_rmse']:.3f}, corrected "

@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
 from helpers import error_chain as _chain, render_with  # noqa: E402
 
-PRESETS = ("paper", "improved", "accurate")
+PRESETS = ("paper", "improved", "sampled", "accurate")
 
 
 
@@ -139,3 +139,37 @@ def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
             rows.append((tau, ha, v / cf))
     print(f"\nimproved split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r in rows))
     assert all(abs(r - 1) < tol for _, _, r in rows), rows
+
+
+@pytest.mark.parametrize("split", [3, 7])
+def test_sampled_slab_exact_at_any_half_angle(split):
+    """sampled preset (near field along random directions of the cone's cells): measured within 0.8 % for
+    optical thickness 2 and 10 at half-angles 5-85 degrees; at thickness 0.5 the paths of a wide cone leave
+    the near field, whose Gaussian samples along the sub-cone axes miss the spread of path lengths:
+    1.3 % at 75 degrees, 2.8 % at 85 (the steps-shaded presets: up to 7 % with split 3)."""
+    rows = []
+    for tau, tol in ((0.05, 0.03), (0.2, 0.01), (1.0, 0.01)):
+        for ha in (5.0, 45.0, 75.0, 85.0):
+            cf = slab_ao_closed_form(tau, 10.0, 0.8, ha)
+            v = centre_value(_render(slab_scene(tau, 10.0, 0.8, "ao", ha), spp=64, preset="sampled", split=split,
+                                     hide_emitters=True))
+            rows.append((tau, ha, v / cf, tol))
+    print(f"\nsampled split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r, _ in rows))
+    assert all(abs(r - 1) < tol for _, _, r, tol in rows), rows
+
+
+def test_sampled_shading_points_are_unbiased():
+    """1 and 8 stratified shading points per pixel sample estimate the same image (a heterogeneous
+    volume): their means agree within noise (measured 0.2 %), and 8 points are less noisy than 1 (measured
+    0.85x: the pixel footprint and the cones' own sampling remain)."""
+    from volcone.config import load_config
+    from volcone.scene import load_scene
+
+    cfg = load_config("bonsai").replace(volume={"downsample": 8}, camera={"sampler": "independent"})
+    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
+    one = [_render(scene, spp=64, seed=s, shading_points=1) for s in (1, 2)]
+    eight = [_render(scene, spp=64, seed=s, shading_points=8) for s in (1, 2)]
+    m1, m8 = np.mean(one), np.mean(eight)
+    assert abs(m8 / m1 - 1) < 0.01, (m1, m8)
+    noise = lambda a, b: np.sqrt(np.mean((a - b) ** 2))  # noqa: E731
+    assert noise(*eight) < noise(*one)

@@ -26,7 +26,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 FLT_MAX = float(np.finfo(np.float32).max)
-PRESETS = ("paper", "improved", "accurate")
+PRESETS = ("paper", "improved", "sampled", "accurate")
 INTEGRATORS = PRESETS + ("volpath",)
 #: float32 resolution of 1 - T (a pixel of a nearly transparent medium cannot be below one ulp of 1)
 EPS = 1e-6
@@ -497,7 +497,7 @@ def ray_marched_limit() -> float:
 #: measured (8x8, 32 spp) ratio to I_0 at 20, 5, 2, 1, 0.5 deg: paper 1.202, 1.083, 1.042, 1.036, 1.034 (the 4/pi
 #: amplitude and the level-0 blur remain); improved 1.020, 1.000, 1.000, 1.000, 1.000 (the near field covers
 #: the whole thin cone: exactly the ray march); accurate 0.982, 1.003, 1.003, 1.003, 1.003 (sampling noise)
-LIMIT_TOL = {"paper": 0.05, "improved": 0.005, "accurate": 0.01}
+LIMIT_TOL = {"paper": 0.05, "improved": 0.005, "sampled": 0.01, "accurate": 0.01}
 
 
 @pytest.mark.parametrize("preset", PRESETS)
@@ -531,7 +531,7 @@ def _same_image(a, b, rel=3e-3, atol=0.01):
     "paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), as the paper's TF alpha is "
     "per unit length, so changing the units changes the image (measured mean: +13.4 % (AO) / +15.5 % "
     "(shadow) at x1e-3, -5.7 % / -6.6 % at x1e3); the other presets filter the opacity of one base voxel")),
-    "improved", "accurate"])
+    "improved", "sampled", "accurate"])
 def test_image_does_not_depend_on_the_units(preset, unit, model):
     """Box x unit, extinction / unit, camera and clip planes x unit: the same image.
 
