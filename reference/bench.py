@@ -26,15 +26,21 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-VARIANTS = [  # (label, gaussian_cone parameters)
+VARIANTS = [  # (label, gaussian_cone parameters); the sampled rows after the first are its ablations
     ("paper", {"preset": "paper"}),
     ("improved", {"preset": "improved"}),
-    ("improved split1", {"preset": "improved", "split": 1}),
     ("improved split7", {"preset": "improved", "split": 7}),
-    ("improved step1", {"preset": "improved", "step_size": 1.0}),
-    ("improved pyr64", {"preset": "improved", "pyramid_resolution": 64}),
-    ("improved object64", {"preset": "improved", "light_cache": 64}),
-    ("improved object128", {"preset": "improved", "light_cache": 128}),
+    ("sampled", {"preset": "sampled"}),
+    ("sampled axes", {"preset": "sampled", "cone_sampling": False}),
+    ("sampled r_sigma2", {"preset": "sampled", "r_sigma": 2.0}),
+    ("sampled paper-amp", {"preset": "sampled", "amplitude": "paper"}),
+    ("sampled 1 point", {"preset": "sampled", "shading_points": 1}),
+    ("sampled 4 points", {"preset": "sampled", "shading_points": 4}),
+    ("sampled split1", {"preset": "sampled", "split": 1}),
+    ("sampled split7", {"preset": "sampled", "split": 7}),
+    ("sampled pyr64", {"preset": "sampled", "pyramid_resolution": 64}),
+    ("sampled object64", {"preset": "sampled", "light_cache": 64}),
+    ("sampled object128", {"preset": "sampled", "light_cache": 128}),
     ("accurate", {"preset": "accurate"}),
 ]
 VOLPATH_SPP = (1, 4, 16, 64)

@@ -1,7 +1,7 @@
 """``volcone figures``: the paper's comparisons, regenerated against the volpath ground truth.
 
 - AO on VisMale, opaque (theta_o 20, split 3) and semi-transparent (theta_o 25, split 7):
-  slice-based (slice_dos) / Monte Carlo cones (cone_mc) / ours (gaussian_cone, paper and improved presets);
+  slice-based (slice_dos) / Monte Carlo cones (cone_mc) / ours (gaussian_cone, paper and sampled (default) presets);
 - shadows on Engine (theta_s 2): SAT / voxel cone tracing / Monte Carlo / ours;
 - AO plus shadows on Bonsai, Backpack and Foot: Monte Carlo / ours.
 
@@ -25,14 +25,14 @@ FIGURES = {
     "ao_vismale": (["vis_male", "vis_male_t"],
                    [("slice_dos", "slice_dos", {}), ("cone_mc", "cone_mc", {"rays": 16}),
                     ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
-                    ("ours", "gaussian_cone", {"preset": "improved"})]),
+                    ("ours", "gaussian_cone", {"preset": "sampled"})]),
     "shadows_engine": (["engine"],
                        [("sat", "sat", {}), ("voxel_cone", "voxel_cone", {}), ("cone_mc", "cone_mc", {"rays": 16}),
                         ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
-                        ("ours", "gaussian_cone", {"preset": "improved"})]),
+                        ("ours", "gaussian_cone", {"preset": "sampled"})]),
     "ao_shadows": (["bonsai", "backpack", "foot"],  # cone_mc with 4 rays: its sky term is costly
                    [("cone_mc", "cone_mc", {"rays": 4}), ("ours (paper)", "gaussian_cone", {"preset": "paper"}),
-                    ("ours", "gaussian_cone", {"preset": "improved"})]),
+                    ("ours", "gaussian_cone", {"preset": "sampled"})]),
 }
 
 
@@ -92,7 +92,9 @@ def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progres
     out.mkdir(parents=True, exist_ok=True)
     imgs = cache_dir() / "figures"
     imgs.mkdir(parents=True, exist_ok=True)
-    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "downsample": downsample}
+    # the methods are part of the settings: a changed method definition starts the state afresh
+    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "downsample": downsample,
+                "methods": {f: [list(m) for m in methods] for f, (_, methods) in FIGURES.items()}}
     js = out / "figures.json"
     state = {"settings": settings, "rows": {}, "equal_time": {}}
     if js.is_file():
@@ -175,7 +177,7 @@ def format_tables(state) -> str:
                          f"{r['flip']:.3f} | {r['ciede2000']:.2f} |")
         lines.append("")
     lines += ["## Equal time", "",
-              "Every method at gaussian_cone's (improved) warm time: volpath and cone_mc get the spp that fit the "
+              "Every method at gaussian_cone's (default preset, sampled) warm time: volpath and cone_mc get the spp that fit the "
               "budget; the deterministic methods (sat, voxel_cone, slice_dos, ours) are as in the tables above.", "",
               "| data set | budget (s) | volpath spp | volpath rel. RMSE | cone_mc spp | cone_mc rel. RMSE | ours rel. RMSE |",
               "|---|---|---|---|---|---|---|"]
