@@ -636,7 +636,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             return go & (k < n)
 
         def body(k, t, tau, L):
-            u = (mi.Float(k) + xi) * inv_n
+            u = dr.minimum((mi.Float(k) + xi) * inv_n, 0.99999994)  # a stratified sampler may give xi = 1
             tau_star = -dr.log(dr.maximum(1 - u * opacity, 1e-30))
             # resumes at the start of the step in which the previous quantile was found
             t, tau, t_s, found = self._optical_depth_march(b, ray, t, t1, go, tau_star, tau)

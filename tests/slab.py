@@ -1,4 +1,5 @@
-"""A homogeneous slab seen head-on, and the closed form of its single scattering (shared by tests)."""
+"""A homogeneous slab seen head-on and a dense half-space seen obliquely, with the closed forms of their
+single scattering under the AO model (shared by tests)."""
 from __future__ import annotations
 
 import math
@@ -56,3 +57,42 @@ def slab_shadow_closed_form(sigma_t, thickness, albedo):
 def centre_value(img) -> float:
     a = np.asarray(img, np.float64)[..., :3]
     return float(a.mean())
+
+
+def half_space_scene(alpha_deg, half_angle=20.0, sigma_voxel=2.3, n=64, res=8):
+    """The lower half of a [-1, 1]^3 grid of n^3 voxels filled with extinction sigma_voxel per voxel, seen at
+    alpha_deg from its top face's normal by a narrow camera, under the AO model (cone_phase + sky)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    g = np.zeros((n, n, n), np.float32)
+    g[: n // 2] = sigma_voxel * n / 2  # per world unit (a voxel is 2 / n)
+    a = math.radians(alpha_deg)
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 0.05,
+                   "to_world": T().look_at(origin=[400 * math.sin(a), 0, 400 * math.cos(a)], target=[0, 0, 0],
+                                           up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "multijitter", "sample_count": 16}},
+        "box": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 1.0,
+                             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g[..., None]),
+                                         "to_world": T().translate([-1, -1, -1]) @ T().scale(2)},
+                             "phase": {"type": "cone_phase", "half_angle": half_angle}}},
+        "sky": {"type": "constant", "radiance": 1.0}})
+
+
+def half_space_ao_closed_form(alpha_deg, half_angle_deg, n=400):
+    """An opaque half-space seen at alpha from its normal: <cos a' / (cos a' + cos alpha)> over the
+    cosine-weighted cone about the view direction (a' the angle of a cone direction to the normal; 0 below
+    the surface), the limit of albedo int sigma e^{-sigma s} T_cone(s) ds for sigma -> inf."""
+    a, th = math.radians(alpha_deg), math.radians(half_angle_deg)
+    t = (np.arange(n) + 0.5) / n * th
+    p = (np.arange(2 * n) + 0.5) / (2 * n) * 2 * math.pi
+    T, P = np.meshgrid(t, p, indexing="ij")
+    w = np.cos(T) * np.sin(T)
+    # z (the normal) of the direction at (T, P) about the view direction (sin a, 0, cos a)
+    cz = np.cos(T) * math.cos(a) - np.sin(T) * np.cos(P) * math.sin(a)
+    f = np.where(cz > 0, cz / np.maximum(cz + math.cos(a), 1e-12), 0.0)
+    return float((f * w).sum() / w.sum())

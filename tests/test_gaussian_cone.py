@@ -173,3 +173,21 @@ def test_sampled_shading_points_are_unbiased():
     assert abs(m8 / m1 - 1) < 0.01, (m1, m8)
     noise = lambda a, b: np.sqrt(np.mean((a - b) ** 2))  # noqa: E731
     assert noise(*eight) < noise(*one)
+
+
+def test_oblique_dense_surface_against_closed_form():
+    """A dense half-space (2.3 optical depths per voxel) seen at 0-80 degrees from its normal under AO
+    (METHOD 3.1: oblique surfaces come out too dark). Prints the ratios to the closed form for the README.
+    The r_c = 4 sigma of `sampled` keeps the Gaussians inside the cone: at 70 degrees it is closer to the
+    closed form than the same preset with the paper's r_c = 2 sigma, and within 10 % up to 60 degrees."""
+    from slab import half_space_ao_closed_form, half_space_scene
+
+    rows = {}
+    for label, params in (("paper", {"preset": "paper"}), ("improved", {"preset": "improved"}),
+                          ("sampled", {}), ("sampled r_sigma 2", {"r_sigma": 2.0})):
+        rows[label] = [centre_value(_render(half_space_scene(a), spp=16, hide_emitters=True, **params))
+                       / half_space_ao_closed_form(a, 20.0) for a in (0.0, 30.0, 60.0, 70.0, 80.0)]
+    print("\nhalf-space at 0/30/60/70/80 deg, ratio to closed form: "
+          + "; ".join(f"{k} " + " ".join(f"{r:.3f}" for r in v) for k, v in rows.items()))
+    assert all(abs(r - 1) < 0.1 for r in rows["sampled"][:3]), rows["sampled"]
+    assert abs(rows["sampled"][3] - 1) < abs(rows["sampled r_sigma 2"][3] - 1), rows
