@@ -137,8 +137,11 @@ def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progres
             if ekey not in state["equal_time"]:
                 scene = scene or load_scene(cfg, spp=spp, resolution=(res, res), integrator=None)
                 budget = state["rows"][f"{fig}/{name}/ours"]["warm_s"]
+                # volpath with the independent sampler, as its references (with multijitter or stratified,
+                # Mitsuba 3.9's volpath returns a few NaN pixels on these scenes)
+                vp_scene = load_scene(cfg, spp=spp, resolution=(res, res), integrator=None, sampler="independent")
                 eq = {"budget_s": budget,
-                      "volpath": _equal_time(cfg, scene, budget, ref, "volpath", {})}
+                      "volpath": _equal_time(cfg, vp_scene, budget, ref, "volpath", {})}
                 if any(p == "cone_mc" for _, p, _ in methods):
                     eq["cone_mc"] = _equal_time(cfg, scene, budget, ref, "cone_mc", {"rays": 4})
                 state["equal_time"][ekey] = eq
