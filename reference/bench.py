@@ -10,7 +10,8 @@ Per config, all in one run on this machine (ratios are what counts; absolute tim
   (best of 3, the least disturbed by other work);
 - volpath at growing spp with seeds disjoint from the reference: its error falls as k / sqrt(time); the
   fit gives the time volpath needs to reach each variant's error, and the equal-error speedup;
-- emission-absorption alone (no lighting) as the floor: AO / EA and AO+shadow / EA cost ratios.
+- emission-absorption alone (the paper's fixed-step march, no lighting) as the floor: AO / EA and
+  AO+shadow / EA cost ratios.
 
 Writes ``bench.json`` (resumable: finished configs are kept), ``bench.md`` and ``bench.png`` (log time axis).
 """
@@ -121,7 +122,8 @@ def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARI
         return all_metrics(img, ref.mean, ref.stderr)["rel_rmse_corrected"]
 
     # the floor: emission-absorption only
-    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", emission_absorption=True))
+    # a plain ray caster: the paper's fixed steps, composited, no lighting (the cheapest march there is)
+    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", preset="paper", emission_absorption=True))
     _timed_render(scene, ea, spp)
     ea_s = _warm_seconds(scene, ea, spp)
     out["ea_warm_s"] = ea_s
@@ -140,6 +142,9 @@ def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARI
             print(f"  {name} {label}: rel RMSE {row['rel_rmse']:.3f}, first {first:.2f} s (compile "
                   f"{compile_s:.2f} s), warm {warm:.3f} s = {row['cost_over_ea']:.1f} x EA", flush=True)
     vp = mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": bool(cfg.lighting["hide_emitters"])})
+    # volpath with the independent sampler, as its references: Mitsuba 3.9's volpath returns a few NaN
+    # pixels with the stratified samplers (multijitter, stratified) on these scenes
+    scene = load_scene(cfg, spp=spp, resolution=(res, res), integrator=None, sampler="independent")
     _timed_render(scene, vp, 1, seed=10 ** 6)
     for s in VOLPATH_SPP:
         img, secs, _ = _timed_render(scene, vp, s, seed=10 ** 6 + s)

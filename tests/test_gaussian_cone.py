@@ -156,6 +156,11 @@ def test_sampled_slab_exact_at_any_half_angle(split):
             rows.append((tau, ha, v / cf, tol))
     print(f"\nsampled split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r, _ in rows))
     assert all(abs(r - 1) < tol for _, _, r, tol in rows), rows
+    axes = [centre_value(_render(slab_scene(0.2, 10.0, 0.8, "ao", ha), spp=64, preset="sampled", split=split,
+                                 cone_sampling=False, hide_emitters=True)) / slab_ao_closed_form(0.2, 10.0, 0.8, ha)
+            for ha in (45.0, 75.0)]
+    print(f"the same along the sub-cone axes (cone_sampling false), tau 0.2 at 45 / 75 deg: {axes}")
+    assert abs(axes[1] - 1) > abs(rows[6][2] - 1)  # the axes miss the spread of a wide cone's path lengths
 
 
 def test_sampled_shading_points_are_unbiased():
