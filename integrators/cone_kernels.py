@@ -107,12 +107,12 @@ class DeviceTables:
     rows: dict = field(default_factory=lambda: {k: [] for k in ("pos", "level", "amp", "weight")})
 
     def add(self, name, half_angle, split, length, sigma0, n_levels, initial_step, near_field, amplitude,
-            analytic_first, near_step, r_sigma=2.0):
+            analytic_first, near_step, r_sigma=2.0, near_min=3.0):
         near = 0.0
         if near_field > 0:
-            # until the radius reaches near_field sigma_0, and at least 3 sigma_0 out, so that the first
-            # Gaussian sample does not reach back over the apex
-            near = min(max(near_field / math.tan(math.radians(half_angle)), 3.0) * sigma0, length)
+            # until the radius reaches near_field sigma_0, and at least near_min sigma_0 out (3: the first
+            # Gaussian sample does not reach back over the apex)
+            near = min(max(near_field / math.tan(math.radians(half_angle)), near_min) * sigma0, length)
         t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near),
                              r_sigma=r_sigma)
         level = np.minimum(np.asarray(t.level, np.int64), n_levels - 1)

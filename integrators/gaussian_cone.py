@@ -39,12 +39,13 @@ PRESETS = {
     #     inside its (sub-)cone, so a surface the cone passes by does not leak into it (the darkening of
     #     oblique surfaces); (3) each sub-cone's near field along a random direction of its cell of the
     #     cone, the split pattern turned by a random angle: the unfiltered near field is then an unbiased
-    #     estimate (a homogeneous slab is exact at any half-angle) and the split's fixed directions become
-    #     noise. Measured against volpath: the lowest error of the presets at about the paper's time or less
-    #     (README, Accuracy).
+    #     estimate and the split's fixed directions become noise; it reaches at least 8 sigma_0 out, so that
+    #     a wide cone's paths through the medium around the apex are sampled rather than represented by the
+    #     sub-cone axes (a homogeneous slab is then exact at any half-angle). Measured against volpath: the
+    #     lowest error of the presets at about the paper's time or less (README, Accuracy).
     "sampled": dict(pyramid_mode="opacity", initial_step=3.0, amplitude="unit", near_field=2.0,
                     analytic_first=False, termination=0.01, shading="sampled", shading_points=2,
-                    max_step_depth=0.5, split_near_field=True, r_sigma=4.0, cone_sampling=True),
+                    max_step_depth=0.5, split_near_field=True, r_sigma=4.0, cone_sampling=True, near_min=8.0),
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
@@ -121,6 +122,10 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each
          sub-cone's near field along a random direction of its cell of the cone (cosine-weighted), instead
          of its axis. (Default: preset's)
+     * - near_min
+       - |float|
+       - The near field reaches at least this many sigma_0 from the apex, whatever the half-angle. (Default:
+         preset's: 3, so that the first Gaussian sample does not reach back over the apex)
      * - near_step
        - |float|
        - Largest step of the near-field march, in voxels (dense matter shortens it, see max_step_depth). (Default: 1)
@@ -196,6 +201,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         self.near_field = self._float(props, "near_field", pre["near_field"], lo=0.0, hi=64.0)
         self.near_step = self._float(props, "near_step", 1.0, lo=1e-2, hi=16.0)
         self.r_sigma = self._float(props, "r_sigma", pre.get("r_sigma", 2.0), lo=0.5, hi=16.0)
+        self.near_min = self._float(props, "near_min", pre.get("near_min", 3.0), lo=0.0, hi=256.0)
         self.sphere_cones = self._int(props, "sphere_cones", 8)
         if not 2 <= self.sphere_cones <= 64:
             raise ValueError(f"gaussian_cone: sphere_cones={self.sphere_cones}; accepted: 2..64")
@@ -330,14 +336,15 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
             for i, s in enumerate(suns):
                 wanted.append((f"sun{i}", max(s.half_angle_deg, self.shadow_min_angle), self.shadow_split, b.L_sh))
         table_key = self._key(medium_key, wanted, self.initial_step, self.near_field, self.amplitude,
-                              self.analytic_first, self.near_step, self.r_sigma)
+                              self.analytic_first, self.near_step, self.r_sigma, self.near_min)
 
         def build_tables():
             t = DeviceTables()
             near_step = self.near_step * float(min(grid.spacing_xyz))
             for name, ha, split, length in wanted:
                 t.add(name, ha, split, length, b.pyr.sigma0, b.pyr.n_levels, self.initial_step * b.pyr.sigma0,
-                      self.near_field, self.amplitude, self.analytic_first, near_step, self.r_sigma)
+                      self.near_field, self.amplitude, self.analytic_first, near_step, self.r_sigma,
+                      self.near_min)
             return t.upload()
 
         b.tables = self._cached("tables", table_key, build_tables)

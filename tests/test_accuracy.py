@@ -12,10 +12,10 @@ from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_confi
 
 # measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
 THRESHOLDS = {  # measured x 1.15 at 64 spp with the configs' multijitter sampler (paper 1.332 / 1.085 / 0.682;
-    # improved 0.119 / 0.077 / 0.085; sampled 0.092 / 0.063 / 0.068; accurate 0.360 / 0.090 / 0.200)
+    # improved 0.119 / 0.077 / 0.085; sampled 0.089 / 0.063 / 0.050; accurate 0.360 / 0.090 / 0.200)
     ("vis_male", "paper"): 1.53, ("engine", "paper"): 1.25, ("bonsai", "paper"): 0.78,
     ("vis_male", "improved"): 0.137, ("engine", "improved"): 0.089, ("bonsai", "improved"): 0.098,
-    ("vis_male", "sampled"): 0.106, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.078,
+    ("vis_male", "sampled"): 0.102, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.058,
     ("vis_male", "accurate"): 0.414, ("engine", "accurate"): 0.104, ("bonsai", "accurate"): 0.23,
 }
 

@@ -143,12 +143,13 @@ def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
 
 @pytest.mark.parametrize("split", [3, 7])
 def test_sampled_slab_exact_at_any_half_angle(split):
-    """sampled preset (near field along random directions of the cone's cells): measured within 0.8 % for
-    optical thickness 2 and 10 at half-angles 5-85 degrees; at thickness 0.5 the paths of a wide cone leave
-    the near field, whose Gaussian samples along the sub-cone axes miss the spread of path lengths:
-    1.3 % at 75 degrees, 2.8 % at 85 (the steps-shaded presets: up to 7 % with split 3)."""
+    """sampled preset (near field along random directions of the cone's cells, at least 8 sigma_0 long):
+    measured within 0.5 % for optical thickness 0.5, 2 and 10 at half-angles 5-85 degrees (with the near
+    field of at least 3 sigma_0 the thin slab was 1.3 % off at 75 degrees and 2.8 % at 85: the far field's
+    Gaussians along the sub-cone axes miss the spread of a wide cone's path lengths; along the axes, without
+    cone_sampling, 7.6 % at 75 degrees with split 3)."""
     rows = []
-    for tau, tol in ((0.05, 0.03), (0.2, 0.01), (1.0, 0.01)):
+    for tau, tol in ((0.05, 0.01), (0.2, 0.01), (1.0, 0.01)):
         for ha in (5.0, 45.0, 75.0, 85.0):
             cf = slab_ao_closed_form(tau, 10.0, 0.8, ha)
             v = centre_value(_render(slab_scene(tau, 10.0, 0.8, "ao", ha), spp=64, preset="sampled", split=split,
@@ -184,7 +185,8 @@ def test_oblique_dense_surface_against_closed_form():
     """A dense half-space (2.3 optical depths per voxel) seen at 0-80 degrees from its normal under AO
     (METHOD 3.1: oblique surfaces come out too dark). Prints the ratios to the closed form for the README.
     The r_c = 4 sigma of `sampled` keeps the Gaussians inside the cone: at 70 degrees it is closer to the
-    closed form than the same preset with the paper's r_c = 2 sigma, and within 10 % up to 60 degrees."""
+    closed form than the same preset with the paper's r_c = 2 sigma (measured 0.95 against 0.76), and within
+    6 % up to 70 degrees."""
     from slab import half_space_ao_closed_form, half_space_scene
 
     rows = {}
@@ -194,5 +196,5 @@ def test_oblique_dense_surface_against_closed_form():
                        / half_space_ao_closed_form(a, 20.0) for a in (0.0, 30.0, 60.0, 70.0, 80.0)]
     print("\nhalf-space at 0/30/60/70/80 deg, ratio to closed form: "
           + "; ".join(f"{k} " + " ".join(f"{r:.3f}" for r in v) for k, v in rows.items()))
-    assert all(abs(r - 1) < 0.1 for r in rows["sampled"][:3]), rows["sampled"]
+    assert all(abs(r - 1) < 0.06 for r in rows["sampled"][:4]), rows["sampled"]
     assert abs(rows["sampled"][3] - 1) < abs(rows["sampled r_sigma 2"][3] - 1), rows
