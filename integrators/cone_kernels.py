@@ -139,6 +139,13 @@ class DeviceTables:
         return self
 
 
+def extinction(medium, p, active):
+    """sigma_t of the medium at world points p (first channel: volcone's media are grey in extinction)."""
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.p = p
+    return medium.get_scattering_coefficients(mei, active)[2][0]
+
+
 def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None):
     """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
 
@@ -153,9 +160,7 @@ def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=N
     h_min = 1e-3 * h
 
     def sig(s):
-        mei = dr.zeros(mi.MediumInteraction3f)
-        mei.p = p + s * axis
-        return medium.get_scattering_coefficients(mei, active)[2][0]
+        return extinction(medium, p + s * axis, active)
 
     def cond(s, tau, s_a):
         return active & (s < end) & (tau < TAU_OPAQUE)  # nothing gets through beyond: stop
@@ -236,6 +241,11 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
             dirs.append(frame.to_world(mi.Vector3f(st * c, st * s, ct)))
         return dirs if n == 3 else [axis] + dirs
 
+    def near_depth(d):
+        """The near field along d, to the box edge or the cone's length."""
+        dist = dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length))
+        return near_field_depth(medium, p, d, t, dist, active, kappa, occ)
+
     def run(j0, j1, dirs, acc, last, prev):
         j_end = dr.opaque(mi.UInt32, j1)
         n = len(dirs)
@@ -268,17 +278,15 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
         near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
-        L = opaque(t.length)
-        acc = [near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), L), active, kappa, occ)
-               for d in near]
+        acc = [near_depth(d) for d in near]
         acc, last, prev = run(t.start, t.end, dirs, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
-    if t.n_near > 0 and sample is not None:
-        d = cell_directions(frame, theta, 1, sample, rotation)[0]
-        tau0 = near_field_depth(medium, p, d, t, dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length)), active,
-                                kappa, occ)
+    if t.n_near == 0:
+        tau0 = zero
+    elif sample is None:
+        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ)
     else:
-        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ) if t.n_near > 0 else zero
+        tau0 = near_depth(cell_directions(frame, theta, 1, sample, rotation)[0])
     acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
     if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
         acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)

@@ -8,7 +8,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_kernels import R2, Box, DevicePyramid, DeviceTables, cone_transmittance, opaque
+from .cone_kernels import R2, Box, DevicePyramid, DeviceTables, cone_transmittance, extinction, opaque
 from .light_cache import LightCache
 from .occupancy import Occupancy
 from .pyramid import build_pyramid
@@ -569,8 +569,8 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         """March optical depth from t0 (where it is tau0); with tau_star, stop where it is reached.
 
         Simpson steps of ``step_size`` voxels from t0, shortened (with ``max_step_depth``) so that a step's
-        optical depth stays below that value, empty blocks leapt over by whole steps. Returns (t, tau, found):
-        the start of the step in which tau_star is reached, the optical depth there and the point inside the
+        optical depth stays below that value, empty blocks leapt over by whole steps. Returns (t, tau, x, found):
+        the start of the step in which tau_star is reached, the optical depth there, the point inside the
         step where it is reached (the extinction taken as the parabola through the step's three values), and
         whether it was; or the end of the march. Resuming from the returned start repeats the same steps."""
         h = opaque(b.step)
@@ -580,9 +580,7 @@ class GaussianConeIntegrator(mi.SamplingIntegrator):
         h_min = opaque(1e-3 * b.step)
 
         def sig(t):
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = ray(t)
-            return b.medium.get_scattering_coefficients(mei, active)[2][0]
+            return extinction(b.medium, ray(t), active)
 
         def cond(t, tau, s_a, x_t, done):
             return active & ~done & (t < t1) & (tau < tau_max)
