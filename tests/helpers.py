@@ -1,7 +1,10 @@
-"""Small helpers shared by the integrator tests."""
+"""Helpers shared by the tests: rendering with a named integrator, scenes of the configs, error chains."""
 from __future__ import annotations
 
 import numpy as np
+
+#: volpath as the single-scattering ground truth (max_depth 2 = one scattering event, emitters hidden)
+VOLPATH = {"type": "volpath", "max_depth": 2, "hide_emitters": True}
 
 
 def exception_chain(exc) -> list[BaseException]:
@@ -18,9 +21,27 @@ def error_chain(exc) -> str:
     return " | ".join(str(e) for e in exception_chain(exc))
 
 
-def render_with(plugin: str, scene, spp=4, seed=0, **params) -> np.ndarray:
-    """Render `scene` with integrator `plugin` and its parameters: (h, w, 3) float64."""
+def render_with(integrator, scene, spp=4, seed=0, **params) -> np.ndarray:
+    """Render `scene` with `integrator`: (h, w, 3) float64.
+
+    `integrator`: a plugin name or a plugin dict (loaded with `params` added), or a loaded integrator (then
+    `params` must be empty; a test that inspects the integrator's caches keeps it across renders).
+    """
     import mitsuba as mi
 
-    integ = mi.load_dict({"type": plugin, **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=seed), np.float64)[..., :3]
+    if isinstance(integrator, (str, dict)):
+        d = {"type": integrator} if isinstance(integrator, str) else dict(integrator)
+        integrator = mi.load_dict({**d, **params})
+    elif params:
+        raise TypeError(f"render_with: parameters {sorted(params)} given with an already loaded integrator")
+    return np.array(mi.render(scene, integrator=integrator, spp=spp, seed=seed), np.float64)[..., :3]
+
+
+def config_scene(config, res=16, **tables):
+    """The scene of a config (a name under configs/ or a Config) at res x res without an integrator, with
+    some of its tables updated (Config.replace), e.g. ``config_scene("bonsai", volume={"downsample": 8})``."""
+    from volcone.config import load_config
+    from volcone.scene import load_scene
+
+    cfg = load_config(config) if isinstance(config, str) else config
+    return load_scene(cfg.replace(**tables) if tables else cfg, resolution=(res, res), integrator=None)

@@ -10,31 +10,50 @@ from scipy import integrate
 HALF_WIDTH = 200.0  # lateral half-size: cones never leave through the sides
 
 
-def slab_scene(sigma_t=0.2, thickness=10.0, albedo=0.8, model="ao", half_angle=20.0, sun_half_angle=2.0,
-               sun_zenith_deg=0.0, res=8, integrator=None):
+def head_on_camera(res=8):
+    """A 2-degree perspective camera 400 units above the slab looking down -z, res x res box-filtered pixels."""
     import mitsuba as mi
 
-    T = mi.ScalarTransform4f
-    phase = {"ao": {"type": "cone_phase", "half_angle": half_angle}, "shadow": {"type": "isotropic"}}[model]
-    d = {
-        "type": "scene",
-        "sensor": {"type": "perspective", "fov": 2.0,
-                   "to_world": T().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
-                   "sampler": {"type": "independent", "sample_count": 1}},
-        "slab": {"type": "cube", "to_world": T().scale([HALF_WIDTH, HALF_WIDTH, thickness / 2]),
-                 "bsdf": {"type": "null"},
-                 "interior": {"type": "homogeneous", "sigma_t": sigma_t, "albedo": albedo, "phase": phase}},
-    }
+    return {"type": "perspective", "fov": 2.0,
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": 1}}
+
+
+def slab_dict(sigma_t, thickness, albedo, phase, emitters, sensor=None, half_width=HALF_WIDTH):
+    """Scene dict of a homogeneous slab |z| < thickness / 2 (a flattened cube, null BSDF, 2 half_width wide) with
+    the given phase dict and emitter dicts ({name: dict}), seen by `sensor` (default: head_on_camera())."""
+    import mitsuba as mi
+
+    return {"type": "scene", "sensor": head_on_camera() if sensor is None else sensor,
+            "slab": {"type": "cube", "to_world": mi.ScalarTransform4f().scale([half_width, half_width, thickness / 2]),
+                     "bsdf": {"type": "null"},
+                     "interior": {"type": "homogeneous", "sigma_t": sigma_t, "albedo": albedo, "phase": phase}},
+            **emitters}
+
+
+def load_slab(sigma_t, thickness, albedo, phase, emitters, sensor=None, half_width=HALF_WIDTH):
+    """The loaded scene of slab_dict(...)."""
+    import mitsuba as mi
+
+    return mi.load_dict(slab_dict(sigma_t, thickness, albedo, phase, emitters, sensor, half_width))
+
+
+def slab_scene(sigma_t=0.2, thickness=10.0, albedo=0.8, model="ao", half_angle=20.0, sun_half_angle=2.0,
+               sun_zenith_deg=0.0, res=8):
+    """The slab under the AO model (cone_phase of `half_angle` under a sky of radiance 1) or the shadow model
+    (isotropic phase, a cone_light of irradiance 4 pi `sun_zenith_deg` from overhead), seen head-on."""
     if model == "ao":
-        d["sky"] = {"type": "constant", "radiance": 1.0}
-    else:
+        phase = {"type": "cone_phase", "half_angle": half_angle}
+        emitters = {"sky": {"type": "constant", "radiance": 1.0}}
+    elif model == "shadow":
         z = math.radians(sun_zenith_deg)
-        d["sun"] = {"type": "cone_light", "direction": [math.sin(z), 0.0, -math.cos(z)],
-                    "half_angle": sun_half_angle, "irradiance": 4 * math.pi}
-    if integrator is not None:
-        d["integrator"] = integrator
-    return mi.load_dict(d)
+        phase = {"type": "isotropic"}
+        emitters = {"sun": {"type": "cone_light", "direction": [math.sin(z), 0.0, -math.cos(z)],
+                            "half_angle": sun_half_angle, "irradiance": 4 * math.pi}}
+    else:
+        raise ValueError(f"slab_scene: model={model!r}; accepted: 'ao', 'shadow'")
+    return load_slab(sigma_t, thickness, albedo, phase, emitters, sensor=head_on_camera(res))
 
 
 def slab_ao_closed_form(sigma_t, thickness, albedo, half_angle_deg):

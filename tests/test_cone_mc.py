@@ -1,21 +1,12 @@
 """cone_mc: the Monte Carlo cone reference against closed forms (homogeneous slabs) and against volpath."""
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import integrate
 
-sys.path.insert(0, str(Path(__file__).parent))
-from slab import HALF_WIDTH, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
-from helpers import error_chain as _chain, render_with  # noqa: E402
-
-
-
-
-def _render(scene, spp=4, seed=0, **params):
-    return render_with("cone_mc", scene, spp, seed, **params)
+from slab import load_slab, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
+from helpers import VOLPATH, config_scene, error_chain as _chain, render_with
 
 
 def _assert_mean_close(img, expected, rel_bias, what):
@@ -24,21 +15,6 @@ def _assert_mean_close(img, expected, rel_bias, what):
     se = v.std(ddof=1) / math.sqrt(v.size)
     print(f"{what}: ratio {v.mean() / expected:.4f} (stderr {se / expected:.4f})")
     assert abs(v.mean() - expected) <= 4 * se + rel_bias * expected
-
-
-def _slab_dict(sigma_t, thickness, phase, emitters, res=8):
-    import mitsuba as mi
-
-    T = mi.ScalarTransform4f
-    d = {"type": "scene",
-         "sensor": {"type": "perspective", "fov": 2.0,
-                    "to_world": T().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
-                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}},
-         "slab": {"type": "cube", "to_world": T().scale([HALF_WIDTH, HALF_WIDTH, thickness / 2]),
-                  "bsdf": {"type": "null"},
-                  "interior": {"type": "homogeneous", "sigma_t": sigma_t, "albedo": 0.8, "phase": phase}}}
-    d.update(emitters)
-    return mi.load_dict(d)
 
 
 def _slab_isotropic_ambient(sigma_t, thickness, albedo):
@@ -54,7 +30,7 @@ def _slab_isotropic_ambient(sigma_t, thickness, albedo):
 def test_slab_ao_converges_to_closed_form(tau, d, half_angle):
     """The cone_phase lobe, cosine-weighted rays: unbiased (the medium is homogeneous, the march exact)."""
     scene = slab_scene(tau, d, 0.8, "ao", half_angle, res=8)
-    img = _render(scene, spp=16, rays=64, hide_emitters=True)
+    img = render_with("cone_mc", scene, spp=16, rays=64, hide_emitters=True)
     _assert_mean_close(img, slab_ao_closed_form(tau, d, 0.8, half_angle), 0.01, f"AO slab tau={tau} d={d}")
 
 
@@ -62,10 +38,10 @@ def test_slab_ao_converges_to_closed_form(tau, d, half_angle):
 def test_slab_shadow_cone_light_and_directional(tau):
     """A 2-degree cone_light (uniform rays in its cone) and a directional light (one ray): the closed form."""
     cf = slab_shadow_closed_form(tau, 10.0, 0.8)
-    img = _render(slab_scene(tau, 10.0, 0.8, "shadow", res=8), spp=16, rays=16, hide_emitters=True)
+    img = render_with("cone_mc", slab_scene(tau, 10.0, 0.8, "shadow", res=8), spp=16, rays=16, hide_emitters=True)
     _assert_mean_close(img, cf, 0.01, f"cone_light slab tau={tau}")
     sun = {"sun": {"type": "directional", "direction": [0, 0, -1], "irradiance": 4 * math.pi}}
-    img = _render(_slab_dict(tau, 10.0, {"type": "isotropic"}, sun), spp=16, hide_emitters=True)
+    img = render_with("cone_mc", load_slab(tau, 10.0, 0.8, {"type": "isotropic"}, sun), spp=16, hide_emitters=True)
     _assert_mean_close(img, cf, 0.005, f"directional slab tau={tau}")
 
 
@@ -77,17 +53,19 @@ def test_slab_sphere_rays_isotropic_and_blendphase(tau, w):
     phase = {"type": "isotropic"} if w == 1.0 else {
         "type": "blendphase", "weight": w, "phase_0": {"type": "cone_phase", "half_angle": 20.0},
         "phase_1": {"type": "isotropic"}}
-    scene = _slab_dict(tau, 10.0, phase, {"sky": {"type": "constant", "radiance": 1.0}})
+    scene = load_slab(tau, 10.0, 0.8, phase, {"sky": {"type": "constant", "radiance": 1.0}})
     cf = w * _slab_isotropic_ambient(tau, 10.0, 0.8) + (1 - w) * slab_ao_closed_form(tau, 10.0, 0.8, 20.0)
-    _assert_mean_close(_render(scene, spp=8, rays=8, hide_emitters=True), cf, 0.01, f"w={w} slab tau={tau}")
+    _assert_mean_close(render_with("cone_mc", scene, spp=8, rays=8, hide_emitters=True), cf, 0.01,
+                       f"w={w} slab tau={tau}")
 
 
 def test_empty_medium_gives_exactly_the_background():
     scene = slab_scene(sigma_t=0.0, model="ao", res=4)
-    np.testing.assert_array_equal(_render(scene, hide_emitters=False), 1.0)
-    np.testing.assert_array_equal(_render(scene, hide_emitters=True), 0.0)
+    np.testing.assert_array_equal(render_with("cone_mc", scene, hide_emitters=False), 1.0)
+    np.testing.assert_array_equal(render_with("cone_mc", scene, hide_emitters=True), 0.0)
 
 
+@pytest.mark.slow
 def test_converges_to_volpath_on_a_real_volume():
     """vis_male (opaque bone, AO), 8x downsampled, 16x16, against volpath (max_depth 2, 2 seeds x 64 spp).
 
@@ -97,21 +75,15 @@ def test_converges_to_volpath_on_a_real_volume():
     steps through ~18 optical depths per step); 0.1 voxel steps at 16 spp 0.11-0.16 (0.14-0.15; 0.08-0.09
     at 32 spp, mean within 1 %). Thresholds: the largest measured value x 1.3.
     """
-    import mitsuba as mi
-
-    from volcone.config import load_config
     from volcone.reference.metrics import relative_noise_corrected_rmse
-    from volcone.scene import load_scene
 
-    cfg = load_config("vis_male").replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
-    vp = mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True})
-    a, b = (np.array(mi.render(scene, integrator=vp, spp=64, seed=s), np.float64)[..., :3] for s in (11, 12))
+    scene = config_scene("vis_male", volume={"downsample": 8})
+    a, b = (render_with(VOLPATH, scene, spp=64, seed=s) for s in (11, 12))
     ref, ref_se = 0.5 * (a + b), 0.5 * np.abs(a - b)
     assert np.sqrt(np.mean(ref_se ** 2)) / ref.mean() < 0.25
 
     def err(spp, **params):
-        img = _render(scene, spp=spp, seed=3, hide_emitters=True, **params)
+        img = render_with("cone_mc", scene, spp=spp, seed=3, hide_emitters=True, **params)
         assert np.all(np.isfinite(img)) and img.min() >= 0
         return relative_noise_corrected_rmse(img, ref, ref_se)
 
@@ -127,16 +99,12 @@ def test_converges_to_volpath_on_a_real_volume():
 
 def test_same_seed_same_image_and_finite_on_a_mixed_scene():
     """bonsai: blendphase under a sky plus a sun (every kind of ray), tiny."""
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config("bonsai").replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(6, 6), integrator=None)
-    a = _render(scene, spp=1, seed=3, rays=2)
-    b = _render(scene, spp=1, seed=3, rays=2)
+    scene = config_scene("bonsai", res=6, volume={"downsample": 8})
+    a = render_with("cone_mc", scene, spp=1, seed=3, rays=2)
+    b = render_with("cone_mc", scene, spp=1, seed=3, rays=2)
     np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
-    assert not np.array_equal(a, _render(scene, spp=1, seed=4, rays=2))
+    assert not np.array_equal(a, render_with("cone_mc", scene, spp=1, seed=4, rays=2))
 
 
 def test_refusals_name_the_plugin():
@@ -147,7 +115,7 @@ def test_refusals_name_the_plugin():
                           "lamp": {"type": "point", "position": [0, 0, 5]},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
     with pytest.raises(Exception) as e:
-        _render(scene)
+        render_with("cone_mc", scene)
     assert "cone_mc: emitter plugin" in _chain(e.value)
 
 

@@ -1,29 +1,20 @@
 """gaussian_cone: exact cases, closed forms, refusals, determinism."""
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
-from helpers import error_chain as _chain, render_with  # noqa: E402
+from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
+from helpers import VOLPATH, config_scene, error_chain as _chain, render_with
 
 PRESETS = ("paper", "improved", "sampled", "accurate")
-
-
-
-
-def _render(scene, spp=4, seed=0, **params):
-    return render_with("gaussian_cone", scene, spp, seed, **params)
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_empty_medium_gives_exactly_the_background(preset):
     scene = slab_scene(sigma_t=0.0, model="ao")
-    np.testing.assert_array_equal(_render(scene, preset=preset, hide_emitters=False), 1.0)
-    np.testing.assert_array_equal(_render(scene, preset=preset, hide_emitters=True), 0.0)
+    np.testing.assert_array_equal(render_with("gaussian_cone", scene, preset=preset, hide_emitters=False), 1.0)
+    np.testing.assert_array_equal(render_with("gaussian_cone", scene, preset=preset, hide_emitters=True), 0.0)
 
 
 @pytest.mark.parametrize("tau,d", [(0.2, 10.0), (0.05, 20.0), (1.0, 10.0)])
@@ -32,7 +23,8 @@ def test_homogeneous_slab_ao_against_closed_form(tau, d):
     accurate within 8 % for half-angles up to 20 degrees."""
     for ha in (5.0, 20.0):
         cf = slab_ao_closed_form(tau, d, 0.8, ha)
-        ratios = {p: centre_value(_render(slab_scene(tau, d, 0.8, "ao", ha), preset=p, hide_emitters=True)) / cf
+        scene = slab_scene(tau, d, 0.8, "ao", ha)
+        ratios = {p: centre_value(render_with("gaussian_cone", scene, preset=p, hide_emitters=True)) / cf
                   for p in PRESETS}
         print(f"slab tau={tau} d={d} half-angle={ha}: ratio to closed form {ratios}")
         assert abs(ratios["accurate"] - 1) < 0.10
@@ -43,32 +35,30 @@ def test_homogeneous_slab_ao_against_closed_form(tau, d):
 @pytest.mark.parametrize("tau", [0.05, 0.2, 1.0])
 def test_homogeneous_slab_shadow_against_closed_form(tau):
     cf = slab_shadow_closed_form(tau, 10.0, 0.8)
-    got = centre_value(_render(slab_scene(tau, 10.0, 0.8, "shadow"), preset="accurate", hide_emitters=True))
+    got = centre_value(render_with("gaussian_cone", slab_scene(tau, 10.0, 0.8, "shadow"), preset="accurate",
+                                   hide_emitters=True))
     assert abs(got / cf - 1) < 0.08
 
 
 def test_ao_factor_never_exceeds_the_unoccluded_value():
     """With AO = 1 a slab gives albedo (1 - e^{-tau d}); the cone can only take light away."""
     for p in PRESETS:
-        v = centre_value(_render(slab_scene(0.5, 10.0, 0.8, "ao", 20.0), preset=p, hide_emitters=True))
+        v = centre_value(render_with("gaussian_cone", slab_scene(0.5, 10.0, 0.8, "ao", 20.0), preset=p,
+                                     hide_emitters=True))
         assert 0 < v <= 0.8 * (1 - math.exp(-5.0)) + 1e-6
 
 
 def test_denser_never_brighter_per_unit_scattering():
     """Doubling sigma_t and halving albedo keeps the scattering coefficient but adds extinction: darker."""
-    a = centre_value(_render(slab_scene(0.2, 10.0, 0.8, "ao", 20.0), hide_emitters=True))
-    b = centre_value(_render(slab_scene(0.4, 10.0, 0.4, "ao", 20.0), hide_emitters=True))
+    a = centre_value(render_with("gaussian_cone", slab_scene(0.2, 10.0, 0.8, "ao", 20.0), hide_emitters=True))
+    b = centre_value(render_with("gaussian_cone", slab_scene(0.4, 10.0, 0.4, "ao", 20.0), hide_emitters=True))
     assert b < a
 
 
 def test_same_seed_same_image_and_finite():
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config("bonsai").replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
-    a = _render(scene, seed=3)
-    b = _render(scene, seed=3)
+    scene = config_scene("bonsai", volume={"downsample": 8})
+    a = render_with("gaussian_cone", scene, seed=3)
+    b = render_with("gaussian_cone", scene, seed=3)
     np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
 
@@ -76,14 +66,13 @@ def test_same_seed_same_image_and_finite():
 def test_refuses_unsupported_emitter_by_name():
     import mitsuba as mi
 
-    scene = slab_scene(0.2, model="shadow")
     d = {"type": "scene", "slab": {"type": "cube", "bsdf": {"type": "null"},
                                    "interior": {"type": "homogeneous", "sigma_t": 1.0}},
          "lamp": {"type": "point", "position": [0, 0, 5]},
          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
     scene = mi.load_dict(d)
     with pytest.raises(Exception) as e:
-        _render(scene)
+        render_with("gaussian_cone", scene)
     assert "emitter plugin 'PointLight'" in _chain(e.value) or "'point'" in _chain(e.value)
 
 
@@ -93,7 +82,7 @@ def test_refuses_scene_without_medium():
     scene = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
     with pytest.raises(Exception) as e:
-        _render(scene)
+        render_with("gaussian_cone", scene)
     assert "no shape with an interior medium" in _chain(e.value)
 
 
@@ -109,6 +98,7 @@ def test_bad_parameters_name_the_parameter(params, word):
     assert f"gaussian_cone: {word}=" in _chain(e.value)
 
 
+@pytest.mark.slow
 def test_isotropic_lobe_under_the_sky_uses_sphere_cones():
     """Full-sphere AO of a homogeneous cube against volpath (measured: +15 % with 8 sphere cones)."""
     import mitsuba as mi
@@ -121,9 +111,8 @@ def test_isotropic_lobe_under_the_sky_uses_sphere_cones():
                                                                                     target=[0, 0, 0], up=[0, 1, 0]),
                     "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
     scene = mi.load_dict(d)
-    gc = _render(scene, spp=16, hide_emitters=True).mean()
-    vp = np.array(mi.render(scene, integrator=mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True}),
-                            spp=4096), np.float64).mean()
+    gc = render_with("gaussian_cone", scene, spp=16, hide_emitters=True).mean()
+    vp = render_with(VOLPATH, scene, spp=4096).mean()
     print(f"isotropic sky: gaussian_cone {gc:.4f}, volpath {vp:.4f}")
     assert abs(gc / vp - 1) < 0.2
 
@@ -136,8 +125,8 @@ def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
     for tau, d in ((0.05, 10.0), (0.2, 10.0), (1.0, 10.0)):
         for ha in (5.0, 20.0, 60.0):
             cf = slab_ao_closed_form(tau, d, 0.8, ha)
-            v = centre_value(_render(slab_scene(tau, d, 0.8, "ao", ha), preset="improved", split=split,
-                                     hide_emitters=True))
+            v = centre_value(render_with("gaussian_cone", slab_scene(tau, d, 0.8, "ao", ha), preset="improved",
+                                         split=split, hide_emitters=True))
             rows.append((tau, ha, v / cf))
     print(f"\nimproved split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r in rows))
     assert all(abs(r - 1) < tol for _, _, r in rows), rows
@@ -154,35 +143,33 @@ def test_sampled_slab_exact_at_any_half_angle(split):
     for tau, tol in ((0.05, 0.01), (0.2, 0.01), (1.0, 0.01)):
         for ha in (5.0, 45.0, 75.0, 85.0):
             cf = slab_ao_closed_form(tau, 10.0, 0.8, ha)
-            v = centre_value(_render(slab_scene(tau, 10.0, 0.8, "ao", ha), spp=64, preset="sampled", split=split,
-                                     hide_emitters=True))
+            v = centre_value(render_with("gaussian_cone", slab_scene(tau, 10.0, 0.8, "ao", ha), spp=64,
+                                         preset="sampled", split=split, hide_emitters=True))
             rows.append((tau, ha, v / cf, tol))
     print(f"\nsampled split {split}: " + ", ".join(f"tau {t} {h:g} deg {r:.3f}" for t, h, r, _ in rows))
     assert all(abs(r - 1) < tol for _, _, r, tol in rows), rows
-    axes = [centre_value(_render(slab_scene(0.2, 10.0, 0.8, "ao", ha), spp=64, preset="sampled", split=split,
-                                 cone_sampling=False, hide_emitters=True)) / slab_ao_closed_form(0.2, 10.0, 0.8, ha)
-            for ha in (45.0, 75.0)]
+    axes = [centre_value(render_with("gaussian_cone", slab_scene(0.2, 10.0, 0.8, "ao", ha), spp=64, preset="sampled",
+                                     split=split, cone_sampling=False, hide_emitters=True))
+            / slab_ao_closed_form(0.2, 10.0, 0.8, ha) for ha in (45.0, 75.0)]
     print(f"the same along the sub-cone axes (cone_sampling false), tau 0.2 at 45 / 75 deg: {axes}")
     assert abs(axes[1] - 1) > abs(rows[6][2] - 1)  # the axes miss the spread of a wide cone's path lengths
 
 
+@pytest.mark.slow
 def test_sampled_shading_points_are_unbiased():
     """1 and 8 stratified shading points per pixel sample estimate the same image (a heterogeneous
     volume): their means agree within noise (measured 0.2 %), and 8 points are less noisy than 1 (measured
     0.85x: the pixel footprint and the cones' own sampling remain)."""
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config("bonsai").replace(volume={"downsample": 8}, camera={"sampler": "independent"})
-    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
-    one = [_render(scene, spp=64, seed=s, shading_points=1) for s in (1, 2)]
-    eight = [_render(scene, spp=64, seed=s, shading_points=8) for s in (1, 2)]
+    scene = config_scene("bonsai", volume={"downsample": 8}, camera={"sampler": "independent"})
+    one = [render_with("gaussian_cone", scene, spp=64, seed=s, shading_points=1) for s in (1, 2)]
+    eight = [render_with("gaussian_cone", scene, spp=64, seed=s, shading_points=8) for s in (1, 2)]
     m1, m8 = np.mean(one), np.mean(eight)
     assert abs(m8 / m1 - 1) < 0.01, (m1, m8)
     noise = lambda a, b: np.sqrt(np.mean((a - b) ** 2))  # noqa: E731
     assert noise(*eight) < noise(*one)
 
 
+@pytest.mark.slow
 def test_oblique_dense_surface_against_closed_form():
     """A dense half-space (2.3 optical depths per voxel) seen at 0-80 degrees from its normal under AO
     (METHOD 3.1: oblique surfaces come out too dark). Prints the ratios to the closed form for the README.
@@ -194,7 +181,8 @@ def test_oblique_dense_surface_against_closed_form():
     rows = {}
     for label, params in (("paper", {"preset": "paper"}), ("improved", {"preset": "improved"}),
                           ("sampled", {}), ("sampled r_sigma 2", {"r_sigma": 2.0})):
-        rows[label] = [centre_value(_render(half_space_scene(a), spp=16, hide_emitters=True, **params))
+        rows[label] = [centre_value(render_with("gaussian_cone", half_space_scene(a), spp=16, hide_emitters=True,
+                                                **params))
                        / half_space_ao_closed_form(a, 20.0) for a in (0.0, 30.0, 60.0, 70.0, 80.0)]
     print("\nhalf-space at 0/30/60/70/80 deg, ratio to closed form: "
           + "; ".join(f"{k} " + " ".join(f"{r:.3f}" for r in v) for k, v in rows.items()))

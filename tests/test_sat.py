@@ -1,21 +1,12 @@
 """sat (Schlegel et al. 2011 extinction-based shading): SAT box sums, the slab against its own model and the
 closed form, shadows, refusals, a real config."""
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
-from helpers import error_chain as _chain, render_with  # noqa: E402
-
-
-
-
-def _render(scene, spp=4, seed=0, **params):
-    return render_with("sat", scene, spp, seed, **params)
+from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
+from helpers import config_scene, error_chain as _chain, render_with
 
 
 # ---------------------------------------------------------------- the table
@@ -93,8 +84,8 @@ def test_cuboid_geometry_covers_the_cone():
 
 def test_empty_medium_gives_exactly_the_background():
     scene = slab_scene(sigma_t=0.0, model="ao")
-    np.testing.assert_array_equal(_render(scene, hide_emitters=False), 1.0)
-    np.testing.assert_array_equal(_render(scene, hide_emitters=True), 0.0)
+    np.testing.assert_array_equal(render_with("sat", scene, hide_emitters=False), 1.0)
+    np.testing.assert_array_equal(render_with("sat", scene, hide_emitters=True), 0.0)
 
 
 def _slab_ao_model(tau, d, albedo, voxel, shells, step, weighting):
@@ -126,7 +117,8 @@ def test_slab_ao_matches_its_model_and_over_occludes(weighting, tau, band):
     scene = slab_scene(tau, 10.0, 0.8, "ao", 20.0)
     voxel = float(min(medium_grid(scene).spacing_xyz))
     step = 1.0 / voxel  # shells of 1 world unit
-    got = centre_value(_render(scene, hide_emitters=True, shell_step=step, ao_weighting=weighting, step_size=0.05))
+    got = centre_value(render_with("sat", scene, hide_emitters=True, shell_step=step, ao_weighting=weighting,
+                                   step_size=0.05))
     model = _slab_ao_model(tau, 10.0, 0.8, voxel, 15, step, weighting)
     ratio = got / slab_ao_closed_form(tau, 10.0, 0.8, 20.0)
     print(f"sat slab AO {weighting} tau={tau}: render/model {got / model:.4f}, render/closed form {ratio:.3f}")
@@ -138,8 +130,8 @@ def test_slab_ao_matches_its_model_and_over_occludes(weighting, tau, band):
 def test_slab_shadow_against_closed_form(tau):
     """Overhead sun: the cuboids see the laterally infinite slab exactly; only the primary march's step is
     left (step_size 0.05 voxel: within 1.5 %)."""
-    got = centre_value(_render(slab_scene(tau, 10.0, 0.8, "shadow"), hide_emitters=True, step_size=0.05,
-                               shadow_step=0.1, shadow_initial_step=0.0))
+    got = centre_value(render_with("sat", slab_scene(tau, 10.0, 0.8, "shadow"), hide_emitters=True, step_size=0.05,
+                                   shadow_step=0.1, shadow_initial_step=0.0))
     assert abs(got / slab_shadow_closed_form(tau, 10.0, 0.8) - 1) < 0.015
 
 
@@ -147,8 +139,8 @@ def test_oblique_slab_shadow_uses_the_ray_length():
     """Sun 40 degrees from the normal: optical depth tau s / cos(40) (cuboid mean x ray length), closed form
     albedo (1 - e^{-tau d (1 + 1/mu)}) / (1 + 1/mu)."""
     tau, d, mu = 0.2, 10.0, math.cos(math.radians(40.0))
-    got = centre_value(_render(slab_scene(tau, d, 0.8, "shadow", sun_zenith_deg=40.0), hide_emitters=True,
-                               step_size=0.05, shadow_step=0.1, shadow_initial_step=0.0))
+    got = centre_value(render_with("sat", slab_scene(tau, d, 0.8, "shadow", sun_zenith_deg=40.0), hide_emitters=True,
+                                   step_size=0.05, shadow_step=0.1, shadow_initial_step=0.0))
     k = 1 + 1 / mu
     assert abs(got / (0.8 * (1 - math.exp(-tau * d * k)) / k) - 1) < 0.015
 
@@ -157,7 +149,7 @@ def test_initial_gap_drops_self_shadowing():
     """With the re-implementation's gap (2 voxels = the whole 10-unit slab here) no shadow is left:
     albedo (1 - e^{-tau d}) exactly, up to the primary step."""
     tau = 0.2
-    got = centre_value(_render(slab_scene(tau, 10.0, 0.8, "shadow"), hide_emitters=True, step_size=0.05))
+    got = centre_value(render_with("sat", slab_scene(tau, 10.0, 0.8, "shadow"), hide_emitters=True, step_size=0.05))
     assert abs(got / (0.8 * (1 - math.exp(-tau * 10.0))) - 1) < 0.01
 
 
@@ -166,7 +158,7 @@ def test_occlusion_increases_with_density():
     for model, params in (("ao", {"shell_step": 0.2}), ("shadow", {"shadow_initial_step": 0.0})):
         f = []
         for tau in (0.02, 0.1, 0.5):
-            v = centre_value(_render(slab_scene(tau, 10.0, 0.8, model), hide_emitters=True, **params))
+            v = centre_value(render_with("sat", slab_scene(tau, 10.0, 0.8, model), hide_emitters=True, **params))
             f.append(v / (0.8 * (1 - math.exp(-10.0 * tau))))
         assert 1.0 >= f[0] > f[1] > f[2] > 0, (model, f)
 
@@ -176,13 +168,9 @@ def test_occlusion_increases_with_density():
 
 @pytest.mark.parametrize("name", ["vis_male", "bonsai"])
 def test_real_config_finite_and_deterministic(name):
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config(name).replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
-    a = _render(scene, seed=3, hide_emitters=True)
-    b = _render(scene, seed=3, hide_emitters=True)
+    scene = config_scene(name, volume={"downsample": 8})
+    a = render_with("sat", scene, seed=3, hide_emitters=True)
+    b = render_with("sat", scene, seed=3, hide_emitters=True)
     np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
 
@@ -193,11 +181,11 @@ def test_refusals_name_the_plugin():
     scene = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
     with pytest.raises(Exception) as e:
-        _render(scene)
+        render_with("sat", scene)
     assert "sat: the scene has no shape with an interior medium" in _chain(e.value)
     wide = slab_scene(0.2, model="shadow", sun_half_angle=50.0)
     with pytest.raises(Exception) as e:
-        _render(wide)
+        render_with("sat", wide)
     assert "sat: light" in _chain(e.value) and "below 45 deg" in _chain(e.value)
 
 

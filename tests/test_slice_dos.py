@@ -1,21 +1,12 @@
 """slice_dos (Schott et al. 2009 directional occlusion, slice by slice): kernel, slab model and closed form,
 the cone's blur, refusals, a real config."""
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from slab import centre_value, slab_ao_closed_form, slab_scene  # noqa: E402
-from helpers import error_chain as _chain, render_with  # noqa: E402
-
-
-
-
-def _render(scene, spp=4, seed=0, **params):
-    return render_with("slice_dos", scene, spp, seed, **params)
+from slab import centre_value, slab_ao_closed_form, slab_scene
+from helpers import config_scene, error_chain as _chain, render_with
 
 
 # ---------------------------------------------------------------- kernel pieces
@@ -72,8 +63,8 @@ def test_frame_offsets():
 
 def test_empty_medium_gives_exactly_the_background():
     scene = slab_scene(sigma_t=0.0, model="ao")
-    np.testing.assert_array_equal(_render(scene, hide_emitters=False), 1.0)
-    np.testing.assert_array_equal(_render(scene, hide_emitters=True), 0.0)
+    np.testing.assert_array_equal(render_with("slice_dos", scene, hide_emitters=False), 1.0)
+    np.testing.assert_array_equal(render_with("slice_dos", scene, hide_emitters=True), 0.0)
 
 
 @pytest.mark.parametrize("tau,spacing", [(0.05, 0.1), (0.2, 0.1), (1.0, 0.1), (0.2, 0.5)])
@@ -86,7 +77,7 @@ def test_homogeneous_slab_against_its_model_and_the_closed_form(tau, spacing):
 
     scene = slab_scene(tau, 10.0, 0.8, "ao", 20.0)
     D = spacing * float(min(medium_grid(scene).spacing_xyz))
-    got = centre_value(_render(scene, spp=8, hide_emitters=True, slice_spacing=spacing))
+    got = centre_value(render_with("slice_dos", scene, spp=8, hide_emitters=True, slice_spacing=spacing))
     model = 0.8 * (1 - math.exp(-2 * tau * 10.0)) / (1 + math.exp(-tau * D))
     ratio = got / slab_ao_closed_form(tau, 10.0, 0.8, 20.0)
     print(f"slice_dos slab tau={tau} D={D}: render/model {got / model:.4f}, render/closed form {ratio:.3f}")
@@ -100,7 +91,8 @@ def test_occlusion_increases_with_density():
     """The AO factor value / (albedo (1 - e^{-tau d})) falls as tau grows."""
     f = []
     for tau in (0.02, 0.1, 0.5):
-        v = centre_value(_render(slab_scene(tau, 10.0, 0.8, "ao", 20.0), hide_emitters=True, slice_spacing=0.1))
+        v = centre_value(render_with("slice_dos", slab_scene(tau, 10.0, 0.8, "ao", 20.0), hide_emitters=True,
+                                     slice_spacing=0.1))
         f.append(v / (0.8 * (1 - math.exp(-10.0 * tau))))
     assert 1.0 >= f[0] > f[1] > f[2] > 0, f
 
@@ -136,8 +128,9 @@ def test_wider_cone_spreads_the_occluder_further():
     """Beside the plate's silhouette the layer's occlusion spreads further with the cone angle: 5 voxels from
     the edge nothing at 5 degrees, some at 30, more at 60; behind the plate nothing is seen (it absorbs
     toward the eye too). Measured deficits there: 0 / 5 % / 12 %."""
-    imgs = {a: _render(_occluder_scene(a), spp=1, hide_emitters=True).mean(2) for a in (5.0, 30.0, 60.0)}
-    clear = float(_render(_occluder_scene(5.0), spp=1, hide_emitters=True).mean(2)[0, 0])  # far from the plate
+    imgs = {a: render_with("slice_dos", _occluder_scene(a), spp=1, hide_emitters=True).mean(2)
+            for a in (5.0, 30.0, 60.0)}
+    clear = float(render_with("slice_dos", _occluder_scene(5.0), spp=1, hide_emitters=True).mean(2)[0, 0])  # far away
     deficit = {a: 1 - float(im[6:10, 12].mean()) / clear for a, im in imgs.items()}
     behind = {a: float(im[7:9, 7:9].mean()) for a, im in imgs.items()}
     print("slice_dos occluder: deficit 5 voxels beside the plate", deficit)
@@ -150,14 +143,10 @@ def test_wider_cone_spreads_the_occluder_further():
 
 
 def test_real_config_finite_and_deterministic():
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config("vis_male").replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(16, 16), integrator=None)
-    a = _render(scene, seed=3, hide_emitters=True)
-    b = _render(scene, seed=3, hide_emitters=True)
-    c = _render(scene, seed=4, hide_emitters=True)
+    scene = config_scene("vis_male", volume={"downsample": 8})
+    a = render_with("slice_dos", scene, seed=3, hide_emitters=True)
+    b = render_with("slice_dos", scene, seed=3, hide_emitters=True)
+    c = render_with("slice_dos", scene, seed=4, hide_emitters=True)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
@@ -167,7 +156,7 @@ def test_refuses_shadows_other_phase_functions_and_sensors():
     import mitsuba as mi
 
     with pytest.raises(Exception) as e:
-        _render(slab_scene(0.2, model="shadow"))
+        render_with("slice_dos", slab_scene(0.2, model="shadow"))
     assert "slice_dos:" in _chain(e.value) and "impractical for shadow generation" in _chain(e.value)
     scene = slab_scene(0.2, model="ao")
     hg = {"type": "hg", "g": 0.3}
@@ -176,7 +165,7 @@ def test_refuses_shadows_other_phase_functions_and_sensors():
                                       "interior": {"type": "homogeneous", "sigma_t": 1.0, "phase": hg}},
                              "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
     with pytest.raises(Exception) as e:
-        _render(hg_scene)
+        render_with("slice_dos", hg_scene)
     assert "slice_dos: the medium's phase function has mass" in _chain(e.value)
     thin = mi.load_dict({"type": "thinlens", "aperture_radius": 0.1, "focus_distance": 5.0,
                          "film": {"type": "hdrfilm", "width": 4, "height": 4}})

@@ -100,27 +100,16 @@ def ref_isotropic_constant():
 
 
 def _scene(phase, emitters):
-    d = {
-        "type": "scene",
-        "integrator": {"type": "volpath", "max_depth": 2, "hide_emitters": True},
-        "sensor": {
-            "type": "orthographic",
-            "to_world": mi.ScalarTransform4f().look_at(origin=(5 * W_EYE).tolist(), target=[0, 0, 0],
-                                                      up=[0, 1, 0]),
-            "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"},
-                     "pixel_format": "rgb"},
-            "sampler": {"type": "independent"},
-        },
-        "slab": {
-            "type": "cube",
-            "to_world": mi.ScalarTransform4f().scale([HALF_WIDTH, HALF_WIDTH, H / 2]),
-            "bsdf": {"type": "null"},
-            "interior": {"type": "homogeneous", "sigma_t": SIGMA_T,
-                         "albedo": {"type": "rgb", "value": ALBEDO.tolist()}, "phase": phase},
-        },
-    }
-    d.update(emitters)
-    return mi.load_dict(d)
+    from slab import slab_dict
+
+    camera = {"type": "orthographic",
+              "to_world": mi.ScalarTransform4f().look_at(origin=(5 * W_EYE).tolist(), target=[0, 0, 0], up=[0, 1, 0]),
+              "film": {"type": "hdrfilm", "width": RES, "height": RES, "rfilter": {"type": "box"},
+                       "pixel_format": "rgb"},
+              "sampler": {"type": "independent"}}
+    d = slab_dict(SIGMA_T, H, {"type": "rgb", "value": ALBEDO.tolist()}, phase, emitters, sensor=camera,
+                  half_width=HALF_WIDTH)
+    return mi.load_dict({**d, "integrator": {"type": "volpath", "max_depth": 2, "hide_emitters": True}})
 
 
 def _sun(beta_deg):
@@ -151,6 +140,7 @@ def test_reference_sanity():
     assert ref_cone_phase_constant(0.01) == pytest.approx(point, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_constant_env_with_cone_phase():
     """(a) constant sky, cone_phase: light only from the 30 deg cone about the direction to the eye."""
     alpha = 30.0
@@ -158,6 +148,7 @@ def test_constant_env_with_cone_phase():
     _check(scene, ALBEDO * SIGMA_T * ref_cone_phase_constant(alpha), seed=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beta", [5.0, 40.0])
 def test_cone_light_with_isotropic_phase(beta):
     """(b) a sun alone, isotropic phase: emitter sampling only, with MIS weight 1 thanks to ds.delta.
@@ -169,6 +160,7 @@ def test_cone_light_with_isotropic_phase(beta):
     _check(scene, ALBEDO * SIGMA_T * E_SUN * ref_isotropic_sun(beta), seed=2)
 
 
+@pytest.mark.slow
 def test_both_emitters_with_blendphase():
     """(c) constant sky + 5 deg sun (inside the phase cone), blend of cone_phase (0.6) and isotropic (0.4).
 
@@ -189,6 +181,7 @@ def test_both_emitters_with_blendphase():
     _check(scene, expected, seed=3)
 
 
+@pytest.mark.slow
 def test_scalar_variant_blendphase():
     """Case (c) in scalar_rgb at a small size (run apart: one variant per process)."""
     import os
@@ -196,20 +189,21 @@ def test_scalar_variant_blendphase():
     import sys
     import textwrap
 
-    code = textwrap.dedent(f"""
-        import sys; sys.path.insert(0, {os.path.dirname(os.path.abspath(__file__))!r})
+    code = textwrap.dedent("""
         import volcone; volcone.set_variant('scalar_rgb')
         import test_volpath_slab as T
         T.RES, T.SPP = 16, 256
         alpha, beta, w = 30.0, 5.0, 0.4
-        phase = {{'type': 'blendphase', 'weight': w, 'phase_0': {{'type': 'cone_phase', 'half_angle': alpha}},
-                  'phase_1': {{'type': 'isotropic'}}}}
-        scene = T._scene(phase, {{'sky': {{'type': 'constant'}}, 'sun': T._sun(beta)}})
+        phase = {'type': 'blendphase', 'weight': w, 'phase_0': {'type': 'cone_phase', 'half_angle': alpha},
+                 'phase_1': {'type': 'isotropic'}}
+        scene = T._scene(phase, {'sky': {'type': 'constant'}, 'sun': T._sun(beta)})
         expected = T.ALBEDO * T.SIGMA_T * (
             (1 - w) * (T.ref_cone_phase_constant(alpha) + T.E_SUN * T.ref_cone_phase_sun(alpha, beta))
             + w * (T.ref_isotropic_constant() + T.E_SUN * T.ref_isotropic_sun(beta)))
         T._check(scene, expected, seed=4)
         print('ok')
     """)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    # `python -c` imports from its working directory: this module, as `test_volpath_slab`
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=os.path.dirname(os.path.abspath(__file__)))
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]

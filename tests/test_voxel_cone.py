@@ -1,19 +1,10 @@
 """voxel_cone: the box mipmap, its lookups, exact cases and the measured bias on homogeneous slabs."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form  # noqa: E402
-from helpers import error_chain as _chain, render_with  # noqa: E402
-
-
-
-
-def _render(scene, spp=4, seed=0, **params):
-    return render_with("voxel_cone", scene, spp, seed, **params)
+from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
+from helpers import config_scene, error_chain as _chain, render_with
 
 
 def test_mipmap_is_a_zero_padded_box_filter():
@@ -64,8 +55,8 @@ def test_level0_lookup_is_the_media_own_trilinear_lookup():
 def test_empty_medium_gives_exactly_the_background():
     scene = slab_scene(sigma_t=0.0, model="ao", res=4)
     for mode in ("opacity", "extinction"):
-        np.testing.assert_array_equal(_render(scene, mipmap=mode, hide_emitters=False), 1.0)
-        np.testing.assert_array_equal(_render(scene, mipmap=mode, hide_emitters=True), 0.0)
+        np.testing.assert_array_equal(render_with("voxel_cone", scene, mipmap=mode, hide_emitters=False), 1.0)
+        np.testing.assert_array_equal(render_with("voxel_cone", scene, mipmap=mode, hide_emitters=True), 0.0)
 
 
 # Homogeneous slab, AO cone of 20 deg toward the eye, level-0 voxels of 2 world units (mip_resolution=200
@@ -86,8 +77,8 @@ SLAB_CASES = [  # tau, thickness, half-angle, (lo, hi) for opacity, (lo, hi) for
 def test_homogeneous_slab_ao_bias(tau, d, ha, band_op, band_ext):
     cf = slab_ao_closed_form(tau, d, 0.8, ha)
     scene = slab_scene(tau, d, 0.8, "ao", ha, res=2)
-    r = {m: centre_value(_render(scene, spp=4, mipmap=m, mip_resolution=200, hide_emitters=True)) / cf
-         for m in ("opacity", "extinction")}
+    r = {m: centre_value(render_with("voxel_cone", scene, spp=4, mipmap=m, mip_resolution=200, hide_emitters=True))
+         / cf for m in ("opacity", "extinction")}
     print(f"voxel_cone slab tau={tau} d={d} half-angle={ha}: ratio to closed form {r}")
     assert band_op[0] < r["opacity"] < band_op[1]
     assert band_ext[0] < r["extinction"] < band_ext[1]
@@ -97,7 +88,7 @@ def test_homogeneous_slab_ao_bias(tau, d, ha, band_op, band_ext):
 def test_opacity_leak_grows_with_the_number_of_levels():
     """Finer level-0 voxels put the same cone on coarser levels: more light leaks (opacity mipmap)."""
     scene = slab_scene(0.05, 40.0, 0.8, "ao", 20.0, res=2)
-    v = [centre_value(_render(scene, mip_resolution=n, hide_emitters=True)) for n in (50, 100, 200)]
+    v = [centre_value(render_with("voxel_cone", scene, mip_resolution=n, hide_emitters=True)) for n in (50, 100, 200)]
     assert v[0] < v[1] < v[2]
 
 
@@ -109,27 +100,23 @@ def test_homogeneous_slab_shadow(tau):
     cf = slab_shadow_closed_form(tau, 10.0, 0.8)
     scene = slab_scene(tau, 10.0, 0.8, "shadow", res=2)
     for mode in ("opacity", "extinction"):
-        r = centre_value(_render(scene, spp=4, mipmap=mode, hide_emitters=True)) / cf
+        r = centre_value(render_with("voxel_cone", scene, spp=4, mipmap=mode, hide_emitters=True)) / cf
         assert abs(r - 1) < 0.03, (mode, r)
 
 
 def test_dense_slab_shadow_with_sampled_shading():
     """With the shading point drawn inside each primary step the dense slab is unbiased too (noise 1.4 %)."""
-    r = centre_value(_render(slab_scene(1.0, 10.0, 0.8, "shadow", res=8), spp=16, shade_at="sampled",
-                             hide_emitters=True)) / slab_shadow_closed_form(1.0, 10.0, 0.8)
+    r = centre_value(render_with("voxel_cone", slab_scene(1.0, 10.0, 0.8, "shadow", res=8), spp=16,
+                                 shade_at="sampled", hide_emitters=True)) / slab_shadow_closed_form(1.0, 10.0, 0.8)
     assert abs(r - 1) < 0.06
 
 
 def test_finite_and_deterministic_on_a_mixed_scene():
     """bonsai: blendphase under a sky (AO cone + sphere cones) plus a sun, both mipmaps."""
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    cfg = load_config("bonsai").replace(volume={"downsample": 8})
-    scene = load_scene(cfg, resolution=(8, 8), integrator=None)
+    scene = config_scene("bonsai", res=8, volume={"downsample": 8})
     for mode in ("opacity", "extinction"):
-        a = _render(scene, spp=2, seed=1, mipmap=mode)
-        np.testing.assert_array_equal(a, _render(scene, spp=2, seed=1, mipmap=mode))
+        a = render_with("voxel_cone", scene, spp=2, seed=1, mipmap=mode)
+        np.testing.assert_array_equal(a, render_with("voxel_cone", scene, spp=2, seed=1, mipmap=mode))
         assert np.all(np.isfinite(a)) and a.min() >= 0 and a.max() > 0
 
 
@@ -139,7 +126,7 @@ def test_refusals_name_the_plugin():
     scene = mi.load_dict({"type": "scene", "sky": {"type": "constant"},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
     with pytest.raises(Exception) as e:
-        _render(scene)
+        render_with("voxel_cone", scene)
     assert "voxel_cone: the scene has no shape with an interior medium" in _chain(e.value)
 
 
