@@ -10,6 +10,8 @@ import pytest
 
 from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_config
 
+pytestmark = pytest.mark.slow  # gaussian_cone at 64 spp on real configs; a missing reference is rendered (minutes)
+
 # measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
 THRESHOLDS = {  # measured x 1.15 at 64 spp with the configs' multijitter sampler (paper 1.332 / 1.085 / 0.682;
     # improved 0.119 / 0.077 / 0.085; sampled 0.089 / 0.063 / 0.050; accurate 0.360 / 0.090 / 0.200)

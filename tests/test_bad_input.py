@@ -1,9 +1,6 @@
 """Bad input at every entry point (issue 6): volume files, configs, XML parameters, scene contents and the
 CLI give an error that says what was wrong and what is accepted (not a traceback from inside Dr.Jit), and a
 failed or killed run leaves no partial output; a killed reference run resumes.
-
-Known problems in files this suite may not change (integrators/, plugins/, volcone/cli.py) are
-``xfail(strict=True)`` with the bug in the reason, so that they flip when fixed.
 """
 from __future__ import annotations
 
@@ -21,18 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import VOLPATH, exception_chain as chain, render_with
 from volcone import volumes as V
 from volcone.config import ConfigError, from_dict, load_config
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-from helpers import exception_chain as chain  # noqa: E402
-
-def xfail(reason):
-    return pytest.mark.xfail(strict=True, reason=reason)
-
-
 
 
 def plugin_error(exc) -> str:
@@ -354,18 +344,7 @@ def _scene(**changes):
     return mi.load_dict(d)
 
 
-def _gc_render(scene, spp=4, **params):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True, **params})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=1), np.float64)[..., :3]
-
-
-def _volpath(scene, spp=256):
-    import mitsuba as mi
-
-    integ = mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True})
-    return np.array(mi.render(scene, integrator=integ, spp=spp, seed=1), np.float64)[..., :3]
+GC = {"type": "gaussian_cone", "hide_emitters": True}
 
 
 UNSUPPORTED = [
@@ -392,7 +371,7 @@ UNSUPPORTED = [
 def test_unsupported_scene_contents_are_refused_by_name(case, build, words):
     scene = build()
     with pytest.raises(Exception) as e:
-        _gc_render(scene)
+        render_with(GC, scene, seed=1)
     msg = plugin_error(e.value)
     assert msg.startswith("gaussian_cone:"), mitsuba_message(e.value)[-600:]
     for w in words:
@@ -411,7 +390,7 @@ def test_isotropic_phase_under_an_environment_is_supported(sky):
     if sky.get("bitmap") == "ones":
         sky = {"type": "envmap", "bitmap": mi.Bitmap(np.ones((4, 8, 3), np.float32))}
     scene = _scene(sky=sky, interior={"phase": {"type": "isotropic"}})
-    img = _gc_render(scene, spp=16)
+    img = render_with(GC, scene, spp=16, seed=1)
     assert np.all(np.isfinite(img)) and 0 < img.mean() <= 0.8
 
 
@@ -419,11 +398,11 @@ def test_sphere_shaped_medium_is_refused_or_rendered_like_volpath():
     """gaussian_cone works on the shape's bounding box; a sphere is not its box."""
     scene = _scene(box={"type": "sphere"})
     try:
-        img = _gc_render(scene, spp=16)
+        img = render_with(GC, scene, spp=16, seed=1)
     except Exception as e:  # noqa: BLE001
         assert plugin_error(e).startswith("gaussian_cone:"), mitsuba_message(e)[-600:]
         return
-    ref = _volpath(scene)
+    ref = render_with(VOLPATH, scene, spp=256, seed=1)
     assert abs(img.mean() / ref.mean() - 1) < 0.35, (img.mean(), ref.mean())
 
 
@@ -520,7 +499,7 @@ def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(capsys, sandbox,
     pytest.param(["render", "tiny.toml", "-o", "afile/x.exr"], id="output-under-a-file"),
     pytest.param(["scene", "tiny.toml", "afile"], id="scene-folder-is-a-file"),
 ])
-def test_cli_errors_that_escape_as_tracebacks(capsys, sandbox, argv):
+def test_cli_bad_seed_and_unwritable_outputs_exit_2_without_a_traceback(capsys, sandbox, argv):
     rc, out, err = run_cli(capsys, *argv)
     assert rc == 2 and "Traceback" not in err and err.count("\n") == 1, err
 
@@ -574,6 +553,7 @@ KILL_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_killed_reference_run_leaves_no_partial_output_and_resumes(tmp_path):
     from volcone.reference import groundtruth as gt
 

@@ -10,10 +10,10 @@ Bounds through the image (``hide_emitters``, albedo <= 1):
   is ``4 pi * 2 / (1 + cos theta_s)``, so a pixel is ``<= (1 - T_eye) 2 / (1 + cos theta_s)`` whenever the
   shadow factor lies in [0, 1].
 
-Every stress case is recorded in ``RESULTS`` as ``finite`` (rendered, bounds hold) or ``refused`` (a
-ValueError that names the plugin/parameter); a case that does neither fails (the known ones are marked
-``xfail(strict=True)`` with the bug in the reason and are counted as ``failed``).
-``pytest -s tests/test_stress.py`` prints ``stress: N cases, R refused cleanly, F rendered finite``.
+Every stress case either renders (finite, bounds hold) or is refused (a ValueError that names the
+plugin/parameter): the cases in ``REFUSED`` must be refused, all others must render. The outcomes are
+recorded in ``RESULTS``; ``pytest -s tests/test_stress.py`` prints
+``stress: N cases, R refused cleanly, F rendered finite`` at the end of the module.
 """
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from helpers import VOLPATH, error_chain, exception_chain as chain, render_with
+from slab import slab_scene
 FLT_MAX = float(np.finfo(np.float32).max)
 PRESETS = ("paper", "improved", "sampled", "accurate")
 INTEGRATORS = PRESETS + ("volpath",)
@@ -34,15 +36,15 @@ EPS = 1e-6
 #: case id -> "finite" | "refused" | "failed"
 RESULTS: dict[str, str] = {}
 
+#: the cases that must be refused; every other case must render. Non-finite or negative grids, extinctions
+#: of float32 max (float32 cannot divide them; volpath renders them) and infinite distances, for every preset.
+REFUSED = {f"{cid}/{preset}" for preset in PRESETS
+           for cid in ("grid-nan", "grid-inf", "grid-neg", f"grid-sigma{FLT_MAX:g}-ao", f"grid-sigma{FLT_MAX:g}-shadow",
+                       f"slab-sigma{FLT_MAX:g}-ao", f"slab-sigma{FLT_MAX:g}-shadow", "occlusion_distanceinf",
+                       "shadow_distanceinf")}
+
 HYPO = settings(max_examples=6, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-
-
-from helpers import error_chain, exception_chain as chain  # noqa: E402
-
-
-def xfail(reason):
-    return pytest.mark.xfail(strict=True, reason=reason)
 
 
 # ---------------------------------------------------------------- scenes
@@ -102,24 +104,7 @@ def grid_scene(sigma, albedo=1.0, model="ao", res=8, ha=20.0, sun_ha=2.0, centre
     return mi.load_dict(d)
 
 
-SLAB_D, SLAB_FOV = 10.0, 2.0
-
-
-def slab_scene(sigma_t, model="ao", ha=20.0, sun_ha=2.0, res=8):
-    """A homogeneous slab of thickness SLAB_D, albedo 1, seen head-on (wide enough that cones stay inside)."""
-    import mitsuba as mi
-
-    T = _T()
-    phase, em = lights(model, ha, sun_ha, sun_dir=(0.0, 0.0, -1.0))
-    return mi.load_dict({
-        "type": "scene",
-        "sensor": {"type": "perspective", "fov": SLAB_FOV,
-                   "to_world": T().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
-                   "sampler": {"type": "independent", "sample_count": 1}},
-        "slab": {"type": "cube", "to_world": T().scale([200.0, 200.0, SLAB_D / 2]), "bsdf": {"type": "null"},
-                 "interior": {"type": "homogeneous", "sigma_t": float(sigma_t), "albedo": 1.0, "phase": phase}},
-        **em})
+SLAB_D, SLAB_FOV = 10.0, 2.0  # slab.slab_scene's head-on camera; the slabs here have albedo 1
 
 
 def slab_bound(sigma_t, model="ao", sun_ha=2.0):
@@ -143,21 +128,9 @@ def config_scene(name, res=8, **tables):
 # ---------------------------------------------------------------- rendering and classification
 
 
-def integrator(name, **params):
-    import mitsuba as mi
-
-    if name == "volpath":
-        return mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": True})
-    return mi.load_dict({"type": "gaussian_cone", "preset": name, "hide_emitters": True, **params})
-
-
-def render(scene, name, spp=2, seed=0, **params):
-    import mitsuba as mi
-
-    img = mi.render(scene, integrator=integrator(name, **params), spp=spp, seed=seed)
-    return np.array(img, np.float64)[..., :3]
-
-
+def integrator(name):
+    """A gaussian_cone preset, or volpath as the single-scattering ground truth (emitters hidden)."""
+    return VOLPATH if name == "volpath" else {"type": "gaussian_cone", "preset": name, "hide_emitters": True}
 
 
 def clean_refusal(exc, must_name=None) -> str | None:
@@ -177,19 +150,22 @@ def clean_refusal(exc, must_name=None) -> str | None:
 
 
 def run_case(case_id, build, name, bound, spp=1, must_name=None, **params):
-    """Render a stress case: finite, >= 0 and <= bound (+EPS), or refused cleanly. Records the outcome.
+    """Render a stress case: refused cleanly if it is in REFUSED, else finite, >= 0 and <= bound (+EPS).
+    Records the outcome.
 
     Returns ("finite", image) or ("refused", message).
     """
     RESULTS[case_id] = "failed"
     try:
-        img = render(build(), name, spp=spp, **params)
+        img = render_with(integrator(name), build(), spp=spp, **params)
     except Exception as e:  # noqa: BLE001 - classified below
         msg = clean_refusal(e, must_name)
         assert msg, f"{case_id}: neither rendered nor refused cleanly: " + " <- ".join(
             f"{type(x).__name__}: {str(x)[:300]}" for x in chain(e))
+        assert case_id in REFUSED, f"{case_id}: refused, but it should render: {msg}"
         RESULTS[case_id] = "refused"
         return "refused", msg
+    assert case_id not in REFUSED, f"{case_id}: rendered, but it should be refused"
     assert np.all(np.isfinite(img)), f"{case_id}: {int(np.sum(~np.isfinite(img)))} non-finite values"
     assert img.min() >= 0, f"{case_id}: negative radiance {img.min()}"
     if bound is not None:
@@ -201,19 +177,15 @@ def run_case(case_id, build, name, bound, spp=1, must_name=None, **params):
     return "finite", img
 
 
-def cases(items, names=INTEGRATORS, xfails=None):
+def cases(items, names=INTEGRATORS):
     """pytest params (id, builder, integrator, bound, extra) for each item and integrator."""
-    out = []
-    for cid, build, bound, extra in items:
-        for n in names:
-            marks = [xfail(xfails[(cid, n)])] if xfails and (cid, n) in xfails else []
-            out.append(pytest.param(f"{cid}/{n}", build, n, bound, extra, id=f"{cid}-{n}", marks=marks))
-    return out
+    return [pytest.param(f"{cid}/{n}", build, n, bound, extra, id=f"{cid}-{n}")
+            for cid, build, bound, extra in items for n in names]
 
 
 # ---------------------------------------------------------------- 1. stress cases
 
-EXTINCTION = [(f"slab-sigma{s:g}-{m}", (lambda s=s, m=m: slab_scene(s, m)), slab_bound(s, m), {})
+EXTINCTION = [(f"slab-sigma{s:g}-{m}", (lambda s=s, m=m: slab_scene(s, SLAB_D, 1.0, m)), slab_bound(s, m), {})
               for s in (0.0, 1e-8, 1e6, FLT_MAX) for m in ("ao", "shadow")]
 EXTINCTION += [(f"grid-sigma{s:g}-{m}", (lambda s=s, m=m: grid_scene(random_grid((5, 6, 7), scale=s), model=m)),
                 1.0 if m == "ao" else sun_factor(2.0), {}) for s in (FLT_MAX,) for m in ("ao", "shadow")]
@@ -374,17 +346,17 @@ def test_opaque_slab_is_not_black(preset):
     Measured at 16 spp, sigma_t = 1e6: paper 0.91, improved 0.36, accurate 0.36 (improved was 0.0 before it
     shaded at the expected scattering depth: the near field then started deeper than the mean free path).
     """
-    v = render(slab_scene(1e6, "ao"), preset, spp=16).mean()
+    v = render_with(integrator(preset), slab_scene(1e6, SLAB_D, 1.0, "ao"), spp=16).mean()
     assert 0.25 < v <= 1.0, v
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_largest_float32_extinction_renders_like_any_opaque_slab(preset):
     """1e30 renders like an opaque slab; beyond (float32 cannot divide such values) it is refused by name."""
-    opaque = render(slab_scene(1e30, "ao"), preset, spp=16).mean()
+    opaque = render_with(integrator(preset), slab_scene(1e30, SLAB_D, 1.0, "ao"), spp=16).mean()
     assert opaque > 0.25, opaque
     with pytest.raises(Exception) as e:
-        render(slab_scene(FLT_MAX, "ao"), preset, spp=16)
+        render_with(integrator(preset), slab_scene(FLT_MAX, SLAB_D, 1.0, "ao"), spp=16)
     assert "sigma_t reaches" in error_chain(e.value) and "accepted" in error_chain(e.value)
 
 
@@ -407,8 +379,8 @@ def test_adding_absorbing_density_never_brightens(seed, extra, frac, preset, mod
     add = (extra * rng.random(sig.shape) * (rng.random(sig.shape) < frac)).astype(np.float32)
     sig2 = sig + add
     albedo2 = (albedo * sig / np.maximum(sig2, 1e-30)).astype(np.float32)
-    a = render(grid_scene(sig, albedo, model, filter_type="nearest"), preset, seed=7)
-    b = render(grid_scene(sig2, albedo2, model, filter_type="nearest"), preset, seed=7)
+    a = render_with(integrator(preset), grid_scene(sig, albedo, model, filter_type="nearest"), spp=2, seed=7)
+    b = render_with(integrator(preset), grid_scene(sig2, albedo2, model, filter_type="nearest"), spp=2, seed=7)
     assert np.all(b <= a + 1e-5 + 1e-5 * a), float(np.max(b - a))
 
 
@@ -421,9 +393,9 @@ MONOTONE_TOL = 2e-3
 @given(d1=st.floats(1e-3, 4.0), r=st.floats(1.0, 4.0), preset=st.sampled_from(PRESETS))
 def test_ao_never_increases_with_the_occlusion_distance(d1, r, preset):
     scene = grid_scene(random_grid((5, 6, 7)))
-    near = render(scene, preset, seed=3, occlusion_distance=d1)
-    far = render(scene, preset, seed=3, occlusion_distance=min(d1 * r, 4.0))
-    edge = render(scene, preset, seed=3)  # negative default: to the box edge (diagonal 3.46)
+    near = render_with(integrator(preset), scene, spp=2, seed=3, occlusion_distance=d1)
+    far = render_with(integrator(preset), scene, spp=2, seed=3, occlusion_distance=min(d1 * r, 4.0))
+    edge = render_with(integrator(preset), scene, spp=2, seed=3)  # negative default: to the box edge (diagonal 3.46)
     assert np.all(far <= near + MONOTONE_TOL), float(np.max(far - near))
     assert np.all(edge <= far + MONOTONE_TOL), float(np.max(edge - far))
 
@@ -431,17 +403,17 @@ def test_ao_never_increases_with_the_occlusion_distance(d1, r, preset):
 @pytest.mark.parametrize("preset", PRESETS)
 def test_zero_occlusion_distance_means_no_occlusion(preset):
     scene = grid_scene(random_grid((5, 6, 7)))
-    zero = render(scene, preset, seed=3, occlusion_distance=0.0)
-    tiny = render(scene, preset, seed=3, occlusion_distance=1e-4)
+    zero = render_with(integrator(preset), scene, spp=2, seed=3, occlusion_distance=0.0)
+    tiny = render_with(integrator(preset), scene, spp=2, seed=3, occlusion_distance=1e-4)
     assert tiny.max() > 0.1 and np.all(zero >= tiny - MONOTONE_TOL)
 
 
 @pytest.mark.parametrize("name", INTEGRATORS)
 def test_fixed_seed_gives_the_same_image_twice(name):
     """Fresh integrator objects and a freshly loaded scene: bitwise equal; another seed differs."""
-    a = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=11)
-    b = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=11)
-    c = render(grid_scene(random_grid((5, 6, 7))), name, spp=4, seed=12)
+    a = render_with(integrator(name), grid_scene(random_grid((5, 6, 7))), spp=4, seed=11)
+    b = render_with(integrator(name), grid_scene(random_grid((5, 6, 7))), spp=4, seed=11)
+    c = render_with(integrator(name), grid_scene(random_grid((5, 6, 7))), spp=4, seed=12)
     np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(a)) and a.max() > 0
     assert not np.array_equal(a, c)
@@ -500,10 +472,11 @@ def ray_marched_limit() -> float:
 LIMIT_TOL = {"paper": 0.05, "improved": 0.005, "sampled": 0.01, "accurate": 0.01}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", PRESETS)
 def test_thin_cones_approach_the_ray_marched_transmittance(preset):
     i0 = ray_marched_limit()
-    ratios = {ha: render(limit_scene(ha), preset, spp=32).mean() / i0 for ha in (20.0, 2.0, 0.5)}
+    ratios = {ha: render_with(integrator(preset), limit_scene(ha), spp=32).mean() / i0 for ha in (20.0, 2.0, 0.5)}
     print(f"\nhalf-angle limit, {preset}: I/I_0 = " + ", ".join(f"{ha:g} deg {r:.4f}" for ha, r in ratios.items()))
     assert abs(ratios[0.5] - 1) < LIMIT_TOL[preset]
     assert abs(ratios[0.5] - ratios[2.0]) < 0.01  # converged
@@ -512,7 +485,7 @@ def test_thin_cones_approach_the_ray_marched_transmittance(preset):
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_very_thin_cones_keep_the_limit(preset):
-    ratio = render(limit_scene(0.1), preset, spp=32).mean() / ray_marched_limit()
+    ratio = render_with(integrator(preset), limit_scene(0.1), spp=32).mean() / ray_marched_limit()
     assert abs(ratio - 1) < LIMIT_TOL[preset] + 0.01, ratio
 
 
@@ -527,7 +500,7 @@ def _same_image(a, b, rel=3e-3, atol=0.01):
 
 
 @pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
-@pytest.mark.parametrize("preset", [pytest.param("paper", marks=xfail(
+@pytest.mark.parametrize("preset", [pytest.param("paper", marks=pytest.mark.xfail(strict=True, reason=
     "paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), as the paper's TF alpha is "
     "per unit length, so changing the units changes the image (measured mean: +13.4 % (AO) / +15.5 % "
     "(shadow) at x1e-3, -5.7 % / -6.6 % at x1e3); the other presets filter the opacity of one base voxel")),
@@ -539,28 +512,29 @@ def test_image_does_not_depend_on_the_units(preset, unit, model):
     accurate <= 3e-7.
     """
     sig = random_grid((5, 6, 7))
-    a = render(grid_scene(sig, model=model, res=16), preset, spp=4)
-    b = render(grid_scene(sig, model=model, res=16, unit=unit), preset, spp=4)
+    a = render_with(integrator(preset), grid_scene(sig, model=model, res=16), spp=4)
+    b = render_with(integrator(preset), grid_scene(sig, model=model, res=16, unit=unit), spp=4)
     _same_image(a, b)
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_image_does_not_depend_on_the_position(preset):
     sig = random_grid((5, 6, 7))
-    a = render(grid_scene(sig, res=16), preset, spp=4)
-    b = render(grid_scene(sig, res=16, centre=(1e5, 0.0, 0.0)), preset, spp=4)
+    a = render_with(integrator(preset), grid_scene(sig, res=16), spp=4)
+    b = render_with(integrator(preset), grid_scene(sig, res=16, centre=(1e5, 0.0, 0.0)), spp=4)
     _same_image(a, b, rel=0.01, atol=0.05)
 
 
 # ---------------------------------------------------------------- 4. counts
 
 
-def test_zz_summary():
-    """Runs last (file order): prints the counts of the stress cases that ran in this session."""
+@pytest.fixture(scope="module", autouse=True)
+def print_counts():
+    """After the module: the counts of the stress cases that ran (shown with ``pytest -s``)."""
+    yield
     n = len(RESULTS)
     refused = sum(v == "refused" for v in RESULTS.values())
     finite = sum(v == "finite" for v in RESULTS.values())
     failed = sorted(k for k, v in RESULTS.items() if v == "failed")
     print(f"\nstress: {n} cases, {refused} refused cleanly, {finite} rendered finite"
-          + (f"; {len(failed)} failed (known bugs, xfail): {', '.join(failed)}" if failed else ""))
-    assert n == 0 or refused + finite + len(failed) == n
+          + (f"; {len(failed)} failed: {', '.join(failed)}" if failed else ""))
