@@ -22,9 +22,6 @@ from helpers import VOLPATH, exception_chain as chain, render_with
 from volcone import volumes as V
 from volcone.config import ConfigError, from_dict, load_config
 
-REPO = Path(__file__).resolve().parent.parent
-
-
 def plugin_error(exc) -> str:
     """The plugin's own ValueError message, also when Mitsuba wrapped it (as the cause, or as text)."""
     for e in chain(exc):
@@ -562,8 +559,7 @@ def test_killed_reference_run_leaves_no_partial_output_and_resumes(tmp_path):
     root = tmp_path / "cache"
     key = gt.reference_key({"scene": "kill_test"}, spp_per_batch=64)
     folder = root / key
-    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, str(script), str(root), str(64 * 100_000)], env=env,
+    proc = subprocess.Popen([sys.executable, str(script), str(root), str(64 * 100_000)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         t0 = time.monotonic()
