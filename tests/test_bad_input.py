@@ -22,6 +22,7 @@ from helpers import VOLPATH, exception_chain as chain, render_with
 from volcone import volumes as V
 from volcone.config import ConfigError, from_dict, load_config
 
+
 def plugin_error(exc) -> str:
     """The plugin's own ValueError message, also when Mitsuba wrapped it (as the cause, or as text)."""
     for e in chain(exc):
