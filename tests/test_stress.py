@@ -25,7 +25,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers import VOLPATH, error_chain, exception_chain as chain, render_with
+from helpers import VOLPATH, config_scene, error_chain, exception_chain as chain, render_with
 from slab import slab_scene
 FLT_MAX = float(np.finfo(np.float32).max)
 PRESETS = ("paper", "improved", "sampled", "accurate")
@@ -118,13 +118,6 @@ def random_grid(shape, seed=1, scale=3.0):
     return (np.random.default_rng(seed).random(shape) * scale).astype(np.float32)
 
 
-def config_scene(name, res=8, **tables):
-    from volcone.config import load_config
-    from volcone.scene import load_scene
-
-    return load_scene(load_config(name).replace(**tables), resolution=(res, res), integrator=None)
-
-
 # ---------------------------------------------------------------- rendering and classification
 
 
@@ -197,7 +190,7 @@ def test_extinction_extremes(cid, build, name, bound, extra):
 
 
 _TF_OPAQUE = {"kind": "opacity", "values": [0, 60, 255], "alpha": [0.0, 1.0, 1.0], "color": [0.8, 0.8, 0.8]}
-OPACITY_ONE = [(f"engine-alpha1-{m}", (lambda m=m: config_scene("engine", volume={"resample": [16, 16, 8]},
+OPACITY_ONE = [(f"engine-alpha1-{m}", (lambda m=m: config_scene("engine", res=8, volume={"resample": [16, 16, 8]},
                                                                   transfer=_TF_OPAQUE, lighting={"model": m})),
                 0.8 * (1.0 if m == "ao" else sun_factor(2.0)), {}) for m in ("ao", "shadow")]
 
@@ -272,9 +265,9 @@ def test_degenerate_and_odd_volume_shapes(cid, build, name, bound, extra):
     run_case(cid, build, name, bound, **extra)
 
 
-ANISO = [("vis_male-16x16x8", lambda: config_scene("vis_male", volume={"resample": [8, 16, 16]}), 1.0, {}),
-         ("engine-spacing-1x1x16", lambda: config_scene("engine", volume={"resample": [16, 16, 8],
-                                                                          "spacing": [1, 1, 16]},
+ANISO = [("vis_male-16x16x8", lambda: config_scene("vis_male", res=8, volume={"resample": [8, 16, 16]}), 1.0, {}),
+         ("engine-spacing-1x1x16", lambda: config_scene("engine", res=8, volume={"resample": [16, 16, 8],
+                                                                                 "spacing": [1, 1, 16]},
                                                          lighting={"model": "ao"}), 1.0, {})]  # blue albedo 1
 
 
@@ -495,8 +488,6 @@ def test_very_thin_cones_keep_the_limit(preset):
 def _same_image(a, b, rel=3e-3, atol=0.01):
     assert np.all(np.isfinite(b)) and abs(b.mean() / a.mean() - 1) < rel and np.max(np.abs(a - b)) < atol, \
         (a.mean(), b.mean(), float(np.max(np.abs(a - b))))
-
-
 
 
 @pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
