@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import resource
-import time
 from pathlib import Path
 
 import numpy as np
@@ -48,21 +47,10 @@ VOLPATH_SPP = (1, 4, 16, 64)
 
 
 def _timed_render(scene, integ, spp, seed=0):
-    import drjit as dr
-    import mitsuba as mi
+    from ..render import render_timed
 
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    dr.kernel_history()
-    t0 = time.perf_counter()
-    img = mi.render(scene, integrator=integ, spp=spp, seed=seed)
-    dr.eval(img)
-    dr.sync_thread()
-    seconds = time.perf_counter() - t0
-    hist = dr.kernel_history()
-    dr.set_flag(dr.JitFlag.KernelHistory, False)
-    compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist
-                     if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit", True))
-    return np.array(img, np.float32)[..., :3], seconds, compile_ms / 1000.0
+    t = render_timed(scene, integ, spp, seed, compile_time=True)
+    return t.image, t.seconds, t.compile_seconds
 
 
 def _warm_seconds(scene, integ, spp, repeats=3, moving_camera=False):
@@ -100,7 +88,7 @@ def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARI
     import mitsuba as mi
 
     from ..config import load_config
-    from ..render import reference_for
+    from .harness import reference_for
     from ..scene import integrator_dict, load_scene
     from .metrics import all_metrics, noise_corrected_rmse
 
@@ -247,12 +235,14 @@ def plot(rows, path):
 
 
 def add_parser(sub):
+    from ..options import add_resolution, positive_int
+
     s = sub.add_parser("bench", help="time against error: gaussian_cone knobs vs volpath at growing spp")
     s.add_argument("configs", nargs="*", help="config names (default: all)")
-    s.add_argument("--res", type=int, default=128)
-    s.add_argument("--spp", type=int, default=8)
-    s.add_argument("--ref-spp", type=int, default=1024)
-    s.add_argument("--downsample", type=int, default=1)
+    add_resolution(s, default=128, square=True)
+    s.add_argument("--spp", type=positive_int, default=8)
+    s.add_argument("--ref-spp", type=positive_int, default=1024)
+    s.add_argument("--downsample", type=positive_int, default=1)
     s.add_argument("--out", default=str(RESULTS))
     s.add_argument("--fresh", action="store_true")
     s.set_defaults(func=_cmd)

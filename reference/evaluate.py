@@ -17,7 +17,8 @@ def evaluate(configs, res=64, spp=8, ref_spp=512, downsample=1, params=None, out
              resume=True) -> list[dict]:
     from ..config import load_config
     from ..images import atomic_write, write_png
-    from ..render import reference_for, render_config
+    from ..render import render_config
+    from .harness import reference_for
     from .figures import side_by_side
     from .metrics import all_metrics
 
@@ -74,12 +75,14 @@ def format_table(rows, settings) -> str:
 
 
 def add_parser(sub):
+    from ..options import add_resolution, positive_int
+
     s = sub.add_parser("evaluate", help="every config with gaussian_cone and volpath: times and errors table")
     s.add_argument("configs", nargs="*", help="config names (default: all in configs/)")
-    s.add_argument("--res", type=int, default=64)
-    s.add_argument("--spp", type=int, default=8)
-    s.add_argument("--ref-spp", type=int, default=512)
-    s.add_argument("--downsample", type=int, default=1)
+    add_resolution(s, default=64, square=True)
+    s.add_argument("--spp", type=positive_int, default=8)
+    s.add_argument("--ref-spp", type=positive_int, default=512)
+    s.add_argument("--downsample", type=positive_int, default=1)
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     s.add_argument("--out", default=str(RESULTS))
     s.add_argument("--fresh", action="store_true", help="ignore finished configs of an earlier run")
@@ -88,7 +91,7 @@ def add_parser(sub):
 
 def _cmd(args) -> int:
     from .. import set_variant
-    from ..cli import _defines
+    from ..options import parse_defines as _defines
     from ..config import list_configs
 
     set_variant(args.variant)

@@ -14,7 +14,6 @@ once, their time is reported). Finished renders are kept in ``docs/figures/figur
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from ..paths import REPO_ROOT, cache_dir
@@ -37,15 +36,10 @@ FIGURES = {
 
 
 def _render(scene, integ, spp, seed=0):
-    import drjit as dr
-    import mitsuba as mi
-    import numpy as np
+    from ..render import render_timed
 
-    t0 = time.perf_counter()
-    img = mi.render(scene, integrator=integ, spp=spp, seed=seed)
-    dr.eval(img)
-    dr.sync_thread()
-    return np.array(img, np.float32)[..., :3], time.perf_counter() - t0
+    t = render_timed(scene, integ, spp, seed)
+    return t.image, t.seconds
 
 
 def _method_row(cfg, scene, label, plugin, params, spp, ref, img_cache: Path):
@@ -84,7 +78,7 @@ def _equal_time(cfg, scene, budget_s, ref, plugin, params, unit_spp=4):
 def run(figures=None, res=96, spp=8, ref_spp=512, downsample=2, out=OUT, progress=True):
     from ..config import load_config
     from ..images import atomic_write, read_exr
-    from ..render import reference_for
+    from .harness import reference_for
     from ..scene import load_scene
     from .figures import side_by_side
 
@@ -194,12 +188,14 @@ def format_tables(state) -> str:
 
 
 def add_parser(sub):
+    from ..options import add_resolution, positive_int
+
     s = sub.add_parser("figures", help="regenerate the paper's comparisons and tables into docs/figures/")
     s.add_argument("figures", nargs="*", help=f"which (default all): {', '.join(FIGURES)}")
-    s.add_argument("--res", type=int, default=96)
-    s.add_argument("--spp", type=int, default=8)
-    s.add_argument("--ref-spp", type=int, default=512)
-    s.add_argument("--downsample", type=int, default=2)
+    add_resolution(s, default=96, square=True)
+    s.add_argument("--spp", type=positive_int, default=8)
+    s.add_argument("--ref-spp", type=positive_int, default=512)
+    s.add_argument("--downsample", type=positive_int, default=2)
     s.add_argument("--out", default=str(OUT))
     s.set_defaults(func=_cmd)
 

@@ -3,14 +3,13 @@ exit status 2 with a one-line message (no traceback) for bad input."""
 import re
 
 import drjit as dr
-import imageio.v3 as iio
 import mitsuba as mi
 import numpy as np
 import pytest
 
 from volcone.cli import main
 from volcone.config import load_config
-from volcone.images import read_exr, read_exr_metadata, write_exr
+from volcone.images import read_exr, read_exr_metadata, read_png8, write_exr
 from volcone.render import render_config
 
 SMALL_TOML = """\
@@ -90,7 +89,7 @@ def test_render_config_writes_exr_and_png(capsys, tmp_path, small_config):
     assert str(out_exr) in out and "16x16" in out and "spp=2" in out
     img = read_exr(out_exr)
     assert img.shape == (16, 16, 3) and np.all(np.isfinite(img)) and img.max() > 0
-    png = iio.imread(out_exr.with_suffix(".png"))
+    png = read_png8(out_exr.with_suffix(".png"))
     assert png.shape == (16, 16, 3) and png.dtype == np.uint8
     meta = read_exr_metadata(out_exr)
     assert meta["spp"] == 2 and meta["target"] == str(small_config) and meta["seconds"] > 0
@@ -168,7 +167,7 @@ def test_compare_prints_metrics_and_writes_error_map(capsys, tmp_path):
     assert {"psnr", "ssim", "flip", "ciede2000"} <= set(metrics)
     err_map = tmp_path / "test.error.png"
     assert f"error_map: {err_map}" in out
-    png = iio.imread(err_map)
+    png = read_png8(err_map)
     assert png.shape == (12, 20, 3) and png.dtype == np.uint8
     assert np.all(png == png[0, 0])  # a uniform 10 % error gives a uniform map
 
@@ -198,7 +197,7 @@ def test_scene_writes_xml_that_renders(capsys, tmp_path, small_config):
     assert sorted(p.name for p in folder.iterdir()) == ["albedo.vol", "scene.xml", "sigma_t.vol"]
     text = xml.read_text()
     assert '<integrator type="gaussian_cone">' in text and 'type="cone_light"' in text
-    assert '<integer name="width" value="8"/>' in text
+    assert '<default name="resx" value="8"/>' in text and '<integer name="width" value="$resx"/>' in text
 
     out_exr = tmp_path / "from_xml.exr"
     rc, out, err = run(capsys, "render", xml, "-o", out_exr)

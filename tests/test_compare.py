@@ -21,8 +21,6 @@ def pair(tmp_path):
 
 
 def test_compare_files_writes_png_and_returns_metrics(pair):
-    import imageio.v3 as iio
-
     d, a, ref = pair
     out = d / "err.png"
     res = compare.compare_files(d / "a.exr", d / "ref.exr", out_png=out)
@@ -30,7 +28,7 @@ def test_compare_files_writes_png_and_returns_metrics(pair):
     assert {k: res[k] for k in expected} == expected
     assert "rmse_corrected" not in res and res["ref_stderr"] is None
     assert res["test"] == os.fspath(d / "a.exr") and res["error_map"] == os.fspath(out)
-    png = iio.imread(out)
+    png = images.read_png8(out)
     assert png.shape == (12, 16, 3) and png.dtype == np.uint8
     # Pixel values: inferno of |a - ref| luminance / mean(ref) on [0, 0.25].
     import matplotlib
@@ -89,12 +87,10 @@ def test_side_by_side_writes_figure(tmp_path, ext):
 
 
 def test_side_by_side_layout_and_errors(tmp_path):
-    import imageio.v3 as iio
-
     img = np.full((20, 30, 3), 0.5)
     figures.side_by_side([img], ["one"], tmp_path / "one.png")
     figures.side_by_side([img, img], ["a", "b"], tmp_path / "two.png", reference=img)
-    one, two = iio.imread(tmp_path / "one.png"), iio.imread(tmp_path / "two.png")
+    one, two = images.read_png8(tmp_path / "one.png"), images.read_png8(tmp_path / "two.png")
     assert two.shape[0] > 1.5 * one.shape[0] and two.shape[1] > 1.5 * one.shape[1]  # 2 rows, 2 columns
     with pytest.raises(ValueError, match="label"):
         figures.side_by_side([img], ["a", "b"], tmp_path / "x.png")

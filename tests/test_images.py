@@ -1,4 +1,4 @@
-"""EXR/PNG I/O and atomic writes of volcone.images."""
+"""EXR/PNG/HDR I/O (through mi.Bitmap) and atomic writes of volcone.images."""
 import os
 
 import numpy as np
@@ -93,14 +93,28 @@ def test_atomic_write_leaves_nothing_when_the_writer_raises(tmp_path):
 
 
 def test_failing_exr_and_png_writers_leave_nothing(tmp_path, monkeypatch):
-    import OpenEXR
+    import types
 
-    def broken_write(self, filename):
-        with open(filename, "wb") as f:
-            f.write(b"half an EXR")
-        raise RuntimeError("disk full")
+    import mitsuba as mi
 
-    monkeypatch.setattr(OpenEXR.File, "write", broken_write)
+    class BrokenBitmap:
+        PixelFormat, FileFormat = mi.Bitmap.PixelFormat, mi.Bitmap.FileFormat
+
+        def __init__(self, *a):
+            self._props = {}
+
+        def metadata(self):
+            return self._props
+
+        def set_srgb_gamma(self, value):
+            pass
+
+        def write(self, filename, *a):
+            with open(filename, "wb") as f:
+                f.write(b"half an EXR")
+            raise RuntimeError("disk full")
+
+    monkeypatch.setattr(images, "_bitmap_module", lambda: types.SimpleNamespace(Bitmap=BrokenBitmap))
     with pytest.raises(RuntimeError, match="disk full"):
         images.write_exr(tmp_path / "a.exr", np.zeros((2, 2, 3), np.float32))
     assert _listing(tmp_path) == []
@@ -118,16 +132,26 @@ def test_to_srgb8_matches_the_srgb_oetf():
     assert images.to_srgb8(np.array([[[0.25, 0.25, 0.25]]]), exposure=2.0).tolist() == [[[188, 188, 188]]]
 
 
-def test_png_round_trip(tmp_path):
-    import imageio.v3 as iio
+def _png_pixels(path):
+    """A PNG's pixels read by Pillow (an independent reader)."""
+    from PIL import Image
 
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def test_png_round_trip(tmp_path):
     lin = np.random.default_rng(4).random((5, 4, 3)).astype(np.float32)
     images.write_png(tmp_path / "a.png", lin)
-    assert np.array_equal(iio.imread(tmp_path / "a.png"), images.to_srgb8(lin))
+    assert np.array_equal(_png_pixels(tmp_path / "a.png"), images.to_srgb8(lin))
     u8 = np.random.default_rng(5).integers(0, 256, (3, 2, 3), dtype=np.uint8)
     images.write_png(tmp_path / "b.png", u8)
-    assert np.array_equal(iio.imread(tmp_path / "b.png"), u8)
+    assert np.array_equal(_png_pixels(tmp_path / "b.png"), u8)
     assert _listing(tmp_path) == ["a.png", "b.png"]
+    assert np.array_equal(images.read_png8(tmp_path / "b.png"), u8)
+    # read_image linearizes 8-bit sRGB: the inverse of the OETF, to 8-bit rounding
+    back = images.read_image(tmp_path / "a.png")
+    assert back.dtype == np.float32 and np.allclose(back, lin, atol=0.01)
 
 
 def test_apply_colormap_endpoints():
@@ -138,3 +162,17 @@ def test_apply_colormap_endpoints():
     assert out.dtype == np.uint8 and out.shape == (1, 4, 3)
     assert np.array_equal(out[0, 0], cm(0.0, bytes=True)[:3]) and np.array_equal(out[0, 3], cm(1.0, bytes=True)[:3])
     assert np.array_equal(out[0, 2], out[0, 3])  # clipped at vmax
+
+
+def test_hdr_and_pfm_read_as_linear_rgb(tmp_path):
+    import mitsuba as mi
+
+    rgb = np.random.default_rng(6).random((3, 4, 3)).astype(np.float32) * 4
+    mi.Bitmap(rgb).write(str(tmp_path / "a.hdr"))
+    mi.Bitmap(rgb).write(str(tmp_path / "a.pfm"))
+    # RGBE: 8-bit mantissas with an exponent shared by the pixel's channels
+    assert np.all(np.abs(images.read_image(tmp_path / "a.hdr") - rgb) <= rgb.max(-1, keepdims=True) / 64)
+    assert np.array_equal(images.read_image(tmp_path / "a.pfm"), rgb)
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match=r"junk\.png.*accepted: OpenEXR, PNG"):
+        images.read_image(tmp_path / "junk.png")

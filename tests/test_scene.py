@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from volcone.config import ConfigError, load_config
-from volcone.scene import camera_pose, medium_grids, scene_dict, write_scene_xml
+from volcone.scene import camera_pose, integrator_option, medium_grids, scene_dict, write_scene_xml
 from volcone.volumes import catalog, read_vol
 
 RES = (16, 16)
@@ -75,7 +75,7 @@ def test_scene_dict_plugins(model):
     assert tuple(sensor.film().size()) == RES
     assert sensor.sampler().sample_count() == 3
     integ = scene.integrator()
-    assert type(integ).__name__ == "GaussianConeIntegrator" and integ.split == 7
+    assert type(integ).__name__ == "GaussianConeIntegrator" and integrator_option(integ, "split") == 7
     assert integ.hide_emitters is True
 
 
@@ -232,13 +232,18 @@ def test_xml_default_integrator_and_cone_params(tmp_path):
     root = ET.fromstring(text)  # well-formed
     assert root.tag == "scene"
     film = root.find("sensor/film")
-    assert {e.get("name"): e.get("value") for e in film.iter("integer")} == {"width": "12", "height": "10"}
-    assert root.find("sensor/sampler/integer").get("value") == "3"
+    assert {e.get("name"): e.get("value") for e in film.iter("integer")} == {"width": "$resx", "height": "$resy"}
+    assert root.find("sensor/sampler/integer").get("value") == "$spp"
+    defaults = {e.get("name"): e.get("value") for e in root.findall("default")}
+    assert {k: defaults[k] for k in ("resx", "resy", "spp", "split")} == \
+        {"resx": "12", "resy": "10", "spp": "3", "split": "7"}
+    assert defaults["preset"] == integrator_option(mi.load_dict({"type": "gaussian_cone"}), "preset")  # its own
 
     scene = mi.load_file(str(path))
     integ = scene.integrator()
     assert type(integ).__name__ == "GaussianConeIntegrator"
-    assert integ.split == 7 and integ.step_size == pytest.approx(0.75) and integ.hide_emitters is True
+    assert integrator_option(integ, "split") == 7 and integrator_option(integ, "step_size") == pytest.approx(0.75)
+    assert integrator_option(integ, "hide_emitters") is True
     assert tuple(scene.sensors()[0].film().size()) == (12, 10)
     # the sun direction is normalized and parses as numbers
     sun = [e for e in scene.emitters() if kind(e) == "ConeLight"]
@@ -267,7 +272,7 @@ def test_sampler_of_the_config_and_of_the_references():
     """Approximations render with the config's sampler (multijitter by default); references always with
     the independent one, and the sampler is not part of a reference's key."""
     from volcone.config import load_config
-    from volcone.render import reference_payload
+    from volcone.reference.harness import reference_payload
     from volcone.scene import load_scene
 
     cfg = load_config("engine").replace(volume={"resample": [8, 8, 4]})

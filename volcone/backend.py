@@ -72,21 +72,52 @@ def ensure_llvm() -> str | None:
     return None  # e.g. macOS with LLVM elsewhere: let Dr.Jit search, it reports its own error
 
 
-def set_variant(variant: str | None = None) -> str:
-    """Set the Mitsuba variant (default ``$VOLCONE_VARIANT`` or ``llvm_ad_rgb``) and register volcone's plugins."""
+def plugin_variants() -> list[str]:
+    """The variants of this Mitsuba build that volcone's plugins run on: JIT (LLVM or CUDA) RGB variants.
+
+    The plugins are Dr.Jit symbolic loops over RGB media: the scalar variants cannot trace them and the
+    mono / spectral ones carry no RGB albedo.
+    """
+    import mitsuba as mi
+
+    return [v for v in mi.variants() if v.split("_")[0] in ("llvm", "cuda") and v.endswith("_rgb")]
+
+
+def check_variant(variant: str | None = None) -> str:
+    """The variant to use (default ``$VOLCONE_VARIANT`` or ``llvm_ad_rgb``), refused with what this machine
+    can run when it is not installed, cannot run volcone's plugins, or needs a backend that is missing."""
+    import drjit as dr
     import mitsuba as mi
 
     variant = variant or os.environ.get("VOLCONE_VARIANT") or DEFAULT_VARIANT
+    ok = plugin_variants()
+    runnable = [v for v in ok if not v.startswith("cuda") or dr.has_backend(dr.JitBackend.CUDA)]
+    hint = f"variants this machine can run volcone with: {', '.join(runnable) or 'none'}"
     if variant not in mi.variants():
-        raise BackendError(f"Mitsuba variant {variant!r} is not available; this build has: "
-                           f"{', '.join(mi.variants())}")
-    if "rgb" not in variant:
-        raise BackendError(f"variant {variant!r}: volcone's plugins need an RGB variant (e.g. llvm_ad_rgb, "
-                           "cuda_ad_rgb, scalar_rgb)")
+        raise BackendError(f"Mitsuba variant {variant!r} is not installed; {hint}")
+    if variant not in ok:
+        raise BackendError(f"variant {variant!r} cannot run volcone's plugins (they need a JIT RGB variant, "
+                           f"llvm_* or cuda_* ending in _rgb); {hint}")
+    if variant.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
+        raise BackendError(f"variant {variant!r} needs a CUDA GPU and driver, and Dr.Jit found none; {hint}")
+    return variant
+
+
+def set_variant(variant: str | None = None) -> str:
+    """Set the Mitsuba variant (default ``$VOLCONE_VARIANT`` or ``llvm_ad_rgb``) and register volcone's plugins.
+
+    Raises :class:`BackendError` (see :func:`check_variant`) instead of Mitsuba's ImportError / TypeError.
+    """
+    import mitsuba as mi
+
+    variant = check_variant(variant)
     if variant.startswith("llvm"):
         ensure_llvm()
     if mi.variant() != variant:
-        mi.set_variant(variant)
+        try:
+            mi.set_variant(variant)
+        except (ImportError, RuntimeError) as e:
+            raise BackendError(f"variant {variant!r} failed to start: {str(e).strip().splitlines()[0]}") from None
     from . import register
     register()
     return variant

@@ -1,67 +1,128 @@
-"""The ``volcone`` command line: render, reference, compare, scene, doctor, main, evaluate."""
+"""The ``volcone`` command line: render, reference, compare, scene, orbit, doctor, main, evaluate, bench, figures.
+
+``volcone render`` stands in for Mitsuba's ``mitsuba`` program (which cannot load Python plugins) on scenes
+that use volcone's plugins, with the same flags where they exist: ``-m/--mode/--variant`` (anywhere on the
+line), ``-D name=value`` (the XML's ``$name`` parameters), ``-o``, ``-s/--sensor``, ``-t/--threads``,
+``-a/--append``, ``-v``. Every option is checked when the line is parsed: a bad one is refused with one line
+and exit status 2.
+
+This module sits above :mod:`volcone`'s library and :mod:`volcone.reference`; nothing imports it but the
+``volcone`` script and ``python3 -m volcone``.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import sys
-import time
 from pathlib import Path
+
+from .options import (DefineError, add_resolution, nonnegative_int, parse_defines, positive_float, positive_int)
 
 
 class CLIError(Exception):
-    pass
+    """A bad command line or input; printed as one line, exit status 2."""
 
 
-def _parse_value(s: str):
-    low = s.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for conv in (int, float):
-        try:
-            return conv(s)
-        except ValueError:
-            pass
-    return s
+# ---------------------------------------------------------------- helpers
 
 
-def _int_at_least(lo: int):
-    """An argparse type: an integer >= lo."""
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"{v} must be >= {lo}")
-        return v
-    return parse
+def _set_variant(args) -> str:
+    from .backend import set_variant
 
-
-_positive_int, _nonnegative_int = _int_at_least(1), _int_at_least(0)
-
-
-def _defines(items) -> dict:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise CLIError(f"-D {it!r}: expected NAME=VALUE (e.g. -D split=7)")
-        k, v = it.split("=", 1)
-        out[k.strip()] = _parse_value(v.strip())
-    return out
-
-
-def _variant(args) -> str:
-    import volcone
-
-    return volcone.set_variant(getattr(args, "variant", None))
+    return set_variant(getattr(args, "variant", None))
 
 
 def _write_outputs(img, out: Path, meta: dict) -> None:
+    """The EXR (with ``meta``) and its PNG preview, each written atomically."""
     from .images import write_exr, write_png
 
     out.parent.mkdir(parents=True, exist_ok=True)
     write_exr(out, img, metadata=meta)
     write_png(out.with_suffix(".png"), img)
+
+
+def available_integrators() -> list[str]:
+    """Integrator plugin names this Mitsuba build and volcone provide (for error messages)."""
+    import mitsuba as mi
+
+    from .scene import PLUGIN_TAGS
+
+    names = {n for n, tag in PLUGIN_TAGS.items() if tag == "integrator"}
+    pm = mi.PluginManager.instance()
+    folder = Path(mi.__file__).parent / "plugins"
+    for f in list(folder.glob("*.so")) + list(folder.glob("*.dll")) + list(folder.glob("*.dylib")):
+        try:
+            if str(pm.plugin_type(f.stem)).endswith("Integrator"):
+                names.add(f.stem)
+        except Exception:  # a plugin that does not load in this variant
+            pass
+    return sorted(names)
+
+
+def _mitsuba(what: str, fn, *a, **kw):
+    """Run a Mitsuba loader or render; turn its RuntimeError into a one-line CLIError naming what was loaded."""
+    try:
+        return fn(*a, **kw)
+    except RuntimeError as e:
+        text = []
+        exc = e
+        while exc is not None:
+            text.extend(str(exc).strip().splitlines())
+            exc = exc.__cause__ or exc.__context__
+        # the innermost Python error a plugin raised (Mitsuba embeds its traceback in the message), else
+        # the first line that is not "see above"
+        inner = [m.group(2) for m in (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t.strip()) for t in text) if m]
+        lines = [t.strip() for t in text if t.strip() and "see above" not in t]
+        if inner:
+            detail = inner[-1]
+        elif lines and lines[0].endswith(":") and len(lines) > 1:  # "Found 1 unreferenced property ...:" + name
+            detail = f"{lines[0]} {lines[1]}"
+        else:
+            detail = lines[0] if lines else str(e)
+        m = re.search(r'Plugin "([^"]+)" not found', detail)
+        if m and "integrator" in what:
+            detail += f"; available integrators: {', '.join(available_integrators())}"
+        raise CLIError(f"{what}: {detail}") from None
+
+
+def _is_volume_target(target: str) -> bool:
+    from .volumes import is_volume_path
+
+    return is_volume_path(target)
+
+
+def _load_config_target(target: str):
+    from .config import config_for_volume, load_config
+
+    return config_for_volume(target) if _is_volume_target(target) else load_config(target)
+
+
+def _load_xml(args, defines: dict):
+    """An XML scene with ``-D`` parameters and ``--res``: (scene, integrator, label, params given to the scene)."""
+    import mitsuba as mi
+
+    from .scene import load_xml_scene, xml_parameters
+
+    path = Path(args.target)
+    if not path.is_file():
+        raise CLIError(f"scene file {args.target!r} does not exist")
+    declared = xml_parameters(path)
+    scene_params = {k: v for k, v in defines.items() if k in declared}
+    rest = {k: v for k, v in defines.items() if k not in declared}
+    if rest and not args.integrator:
+        listed = ", ".join(f"{k}={v}" if v is not None else k for k, v in declared.items())
+        raise CLIError(f"-D {', '.join(rest)}: not a parameter of {path} (its parameters: "
+                       f"{listed or 'none: it declares no <default> and uses no $name'}); to pass integrator "
+                       "parameters, name the integrator with -i")
+    need = [k for k, v in declared.items() if v is None and k not in scene_params]
+    if need:
+        raise CLIError(f"{path} uses ${', $'.join(need)} without a <default>: give -D {need[0]}=VALUE")
+    scene = _mitsuba(f"scene {path}", load_xml_scene, path, scene_params, args.res)
+    integ = (_mitsuba(f"integrator {args.integrator!r}", mi.load_dict, {"type": args.integrator, **rest})
+             if args.integrator else scene.integrator())
+    return scene, integ, path.stem, scene_params
 
 
 # ---------------------------------------------------------------- commands
@@ -107,83 +168,63 @@ def cmd_doctor(args) -> int:
     return 0 if ok else 1
 
 
-def _mitsuba(what: str, fn, *a, **kw):
-    """Run a Mitsuba loader; turn its RuntimeError into a one-line CLIError naming what was loaded."""
-    import re
-
-    try:
-        return fn(*a, **kw)
-    except RuntimeError as e:
-        text = []
-        exc = e
-        while exc is not None:
-            text.extend(str(exc).strip().splitlines())
-            exc = exc.__cause__ or exc.__context__
-        # the innermost Python error a plugin raised (Mitsuba embeds its traceback in the message), else
-        # the first line that is not "see above"
-        inner = [m.group(2) for m in (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t.strip()) for t in text) if m]
-        lines = [t.strip() for t in text if t.strip() and "see above" not in t]
-        if inner:
-            detail = inner[-1]
-        elif lines and lines[0].endswith(":") and len(lines) > 1:  # "Found 1 unreferenced property ...:" + name
-            detail = f"{lines[0]} {lines[1]}"
-        else:
-            detail = lines[0] if lines else str(e)
-        raise CLIError(f"{what}: {detail}") from None
-
-
-def _load_target(target: str, spp, res, integrator, defines, hide=None):
-    """A config name/path or a Mitsuba XML file -> (scene, integrator object, label)."""
-    import mitsuba as mi
-
-    from .config import load_config
-    from .scene import integrator_dict, load_scene
-
-    if target.endswith(".xml"):
-        if not Path(target).is_file():
-            raise CLIError(f"scene file {target!r} does not exist")
-        scene = _mitsuba(f"scene {target}", mi.load_file, target)
-        integ = (_mitsuba(f"integrator {integrator!r}", mi.load_dict, {"type": integrator, **defines})
-                 if integrator else scene.integrator())
-        return scene, integ, Path(target).stem
-    cfg = load_config(target)
-    scene = _mitsuba(f"config {cfg.source}", load_scene, cfg, spp=spp, resolution=res, integrator=None)
-    integ = _mitsuba(f"integrator {integrator or 'gaussian_cone'!r}", mi.load_dict,
-                     integrator_dict(cfg, integrator or "gaussian_cone", **defines))
-    return scene, integ, cfg.name
+def _output_path(arg: str | None, default: str) -> Path:
+    out = Path(arg or default)
+    if out.suffix.lower() not in (".exr", ".png"):
+        raise CLIError(f"-o {str(out)!r}: the output must end in .exr or .png (the EXR and a PNG preview are "
+                       "written side by side)")
+    return out.with_suffix(".exr")
 
 
 def cmd_render(args) -> int:
-    _variant(args)
+    _set_variant(args)
     import drjit as dr
     import mitsuba as mi
-    import numpy as np
 
-    defines = _defines(args.define)
-    scene, integ, label = _load_target(args.target, args.spp, args.res, args.integrator, defines)
-    name = args.integrator or ("scene" if args.target.endswith(".xml") else "gaussian_cone")
-    t0 = time.perf_counter()
-    img = _mitsuba(f"rendering {label} with {name}", mi.render, scene, integrator=integ, spp=args.spp,
-                   seed=args.seed)
-    dr.eval(img)
-    dr.sync_thread()
-    t1 = time.perf_counter() - t0
-    img = np.array(img, np.float32)[..., :3]
-    out = Path(args.output or f"out/{label}_{name}.exr")
-    _write_outputs(img, out, {"target": args.target, "integrator": name, "params": defines,
-                              "spp": args.spp, "seconds": t1})
-    print(f"{label}: {name} {img.shape[1]}x{img.shape[0]} spp={args.spp} "
-          f"in {t1:.2f} s (first render, compilation included) -> {out} (+ .png)")
+    from .render import render_timed
+
+    if args.threads:
+        dr.set_thread_count(args.threads)
+    if args.verbose:
+        mi.set_log_level(mi.LogLevel.Debug if args.verbose > 1 else mi.LogLevel.Info)
+    for folder in args.append or []:
+        for p in folder.split(";"):
+            if p:
+                mi.Thread.thread().file_resolver().prepend(p)
+    defines = parse_defines(args.define)
+    if args.target.lower().endswith(".xml"):
+        scene, integ, label, _ = _load_xml(args, defines)
+        name = args.integrator or "scene"
+    else:
+        from .scene import integrator_dict, load_scene
+
+        cfg = _load_config_target(args.target)
+        name = args.integrator or "gaussian_cone"
+        scene = _mitsuba(f"config {cfg.source}", load_scene, cfg, spp=args.spp or 4, resolution=args.res,
+                         integrator=None)
+        integ = _mitsuba(f"integrator {name!r}", mi.load_dict, integrator_dict(cfg, name, **defines))
+        label = cfg.name
+    n_sensors = len(scene.sensors())
+    if not 0 <= args.sensor < n_sensors:
+        raise CLIError(f"-s/--sensor {args.sensor}: the scene has {n_sensors} sensor(s) (index 0..{n_sensors - 1})")
+    sensor = scene.sensors()[args.sensor]
+    spp = args.spp or (4 if not args.target.lower().endswith(".xml") else sensor.sampler().sample_count())
+    out = _output_path(args.output, f"out/{label}_{name}.exr")
+    t = _mitsuba(f"rendering {label} with {name}", render_timed, scene, integ, spp, args.seed, args.sensor)
+    img = t.image
+    _write_outputs(img, out, {"target": args.target, "integrator": name, "params": defines, "spp": spp,
+                              "seconds": t.seconds, "sensor": args.sensor})
+    print(f"{label}: {name} {img.shape[1]}x{img.shape[0]} spp={spp} "
+          f"in {t.seconds:.2f} s (first render, compilation included) -> {out} (+ .png)")
     return 0
 
 
 def cmd_reference(args) -> int:
-    _variant(args)
+    _set_variant(args)
     from .config import load_config
     from .images import write_exr, write_png
-    from .render import reference_for
-
     from .reference.distributed import run_from_args, use_distributed
+    from .reference.harness import reference_for
 
     cfg = load_config(args.config)
     res = tuple(args.res) if args.res else tuple(cfg.camera["resolution"])
@@ -193,15 +234,29 @@ def cmd_reference(args) -> int:
         ref = reference_for(cfg, resolution=res, max_spp=args.spp, spp_per_batch=args.batch,
                             target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet)
     m = ref.meta
+    noise = m.get("rel_noise")
+    noise_text = f"{noise:.4f}" if noise is not None else "n/a (one batch: the noise needs two or more)"
     print(f"{cfg.name}: volpath reference {res[0]}x{res[1]}, {m['spp']} spp, rel. noise "
-          f"{m['rel_noise']:.4f}, {m['time_s']:.1f} s render time, complete={m['complete']} -> {ref.path}")
+          f"{noise_text}, {m['time_s']:.1f} s render time, complete={m['complete']} -> {ref.path}")
     if args.output:
-        out = Path(args.output)
+        out = Path(args.output).with_suffix(".exr")
         out.parent.mkdir(parents=True, exist_ok=True)
         write_exr(out, ref.mean, metadata=m)
         write_exr(out.with_suffix(".stderr.exr"), ref.stderr)
         write_png(out.with_suffix(".png"), ref.mean)
     return 0
+
+
+def _json_safe(d: dict) -> dict:
+    """Metrics as JSON: numpy numbers as floats, infinite / NaN values as null (JSON has no inf)."""
+    out = {}
+    for k, v in d.items():
+        if hasattr(v, "item") and not isinstance(v, (str, bytes)):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
 
 
 def cmd_compare(args) -> int:
@@ -212,29 +267,54 @@ def cmd_compare(args) -> int:
             raise CLIError(f"image {p!r} does not exist")
     out_png = args.error_map or str(Path(args.a).with_suffix("")) + ".error.png"
     d = compare_files(args.a, args.b, out_png=out_png, ref_stderr_path=args.stderr)
-    print(format_metrics(d))
+    print(json.dumps(_json_safe(d), sort_keys=True) if args.json else format_metrics(d))
     return 0
 
 
 def cmd_scene(args) -> int:
-    _variant(args)
-    from .config import load_config
+    _set_variant(args)
     from .scene import write_scene_xml
 
-    cfg = load_config(args.config)
-    path = write_scene_xml(cfg, args.folder, spp=args.spp, resolution=args.res)
-    print(f"wrote {path} (+ sigma_t.vol, albedo.vol); render with: volcone render {path}")
+    cfg = _load_config_target(args.config)
+    folder = Path(args.folder)
+    if folder.exists() and not folder.is_dir():
+        raise CLIError(f"scene folder {str(folder)!r} exists and is not a folder")
+    path = write_scene_xml(cfg, folder, spp=args.spp, resolution=args.res, integrator=args.integrator)
+    print(f"wrote {path} (+ sigma_t.vol, albedo.vol); render with: volcone render {path} [-D spp=64 ...]")
+    return 0
+
+
+def cmd_orbit(args) -> int:
+    _set_variant(args)
+    import numpy as np
+
+    from .orbit import orbit
+
+    cfg = _load_config_target(args.config)
+    out = args.output or f"out/{cfg.name}_orbit.gif"
+    if not str(out).lower().endswith(".gif"):
+        raise CLIError(f"-o {out!r}: the turntable is written as an animated GIF; the name must end in .gif")
+    _, times, stats = orbit(cfg, args.frames, args.res, args.spp, parse_defines(args.define), out,
+                            progress=not args.quiet)
+    warm = times[1:] or times
+    w, h = args.res
+    print(f"{cfg.name}: {args.frames} frames at {w}x{h}, {args.spp} spp: first frame "
+          f"{times[0]:.2f} s, then {1 / np.mean(warm):.2f} frames/s ({np.mean(warm):.3f} s/frame); "
+          f"precomputations run: {stats} -> {out}")
     return 0
 
 
 def cmd_main(args) -> int:
     """The README's first command: a real volume, gaussian_cone vs the volpath ground truth."""
-    variant = _variant(args)
+    variant = _set_variant(args)
     import numpy as np
 
     from .config import load_config
+    from .images import atomic_write
+    from .reference.figures import side_by_side
+    from .reference.harness import reference_for
     from .reference.metrics import all_metrics
-    from .render import reference_for, render_config
+    from .render import render_config
 
     cfg = load_config(args.config)
     res = (args.res, args.res)
@@ -248,7 +328,6 @@ def cmd_main(args) -> int:
     out = Path(args.out)
     _write_outputs(img, out / f"{cfg.name}_gaussian_cone.exr", {"config": cfg.name, "spp": args.spp})
     _write_outputs(ref.mean, out / f"{cfg.name}_volpath.exr", ref.meta)
-    from .reference.figures import side_by_side
     side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
                  out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
     ref_time = ref.meta["time_s"]
@@ -262,10 +341,12 @@ def cmd_main(args) -> int:
     summary = {"config": cfg.name, "resolution": list(res), "gaussian_cone_first_s": first,
                "gaussian_cone_warm_s": warm, "volpath_s": ref_time, "volpath_spp": ref.meta["spp"],
                **{k: float(v) for k, v in m.items() if isinstance(v, (int, float, np.floating))}}
-    from .images import atomic_write
     with atomic_write(out / f"{cfg.name}_summary.json") as tmp:
         Path(tmp).write_text(json.dumps(summary, indent=2))
     return 0
+
+
+# ---------------------------------------------------------------- parser
 
 
 class _Parser(argparse.ArgumentParser):
@@ -275,33 +356,50 @@ class _Parser(argparse.ArgumentParser):
         raise CLIError(message)
 
 
+_VARIANT_FLAGS = ("-m", "--mode", "--variant")
+
+
+def _add_variant(parser, top: bool = False) -> None:
+    parser.add_argument(*_VARIANT_FLAGS, dest="variant", metavar="VARIANT",
+                        default=None if top else argparse.SUPPRESS,
+                        help="Mitsuba variant (default $VOLCONE_VARIANT or llvm_ad_rgb); accepted anywhere on the line")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="volcone", description=__doc__)
-    p.add_argument("--variant", default=None, help="Mitsuba variant (default $VOLCONE_VARIANT or llvm_ad_rgb)")
+    p = _Parser(prog="volcone", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_variant(p, top=True)
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("doctor", help="check the Mitsuba/Dr.Jit/LLVM set-up and say what to fix")
     s.set_defaults(func=cmd_doctor)
 
-    s = sub.add_parser("render", help="render a config or a scene XML with any integrator")
-    s.add_argument("target", help="config name (configs/NAME.toml), config path, or a Mitsuba .xml scene")
+    s = sub.add_parser("render", help="render a config, a volume file or a scene XML (like the mitsuba program)")
+    s.add_argument("target", help="config name (configs/NAME.toml), config path, a volume file (.nii.gz, .mhd, "
+                                  ".nrrd, a DICOM folder, ...; default transfer function) or a Mitsuba .xml scene")
     s.add_argument("--integrator", "-i", default=None,
                    help="integrator plugin name (default: gaussian_cone for configs, the scene's own for XML)")
-    s.add_argument("--spp", type=_positive_int, default=4)
-    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
-    s.add_argument("--seed", type=_nonnegative_int, default=0)
+    s.add_argument("--spp", type=positive_int, default=None,
+                   help="samples per pixel (default: the XML scene's sampler; 4 for configs)")
+    add_resolution(s, help="film width and height (one value: square); applied to XML scenes too")
+    s.add_argument("--seed", type=nonnegative_int, default=0)
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
-                   help="integrator parameter passed through to Mitsuba, e.g. -D split=7 -D max_depth=2")
+                   help="XML scene: set its $NAME parameter (as mitsuba -D); config: an integrator parameter "
+                        "(e.g. -D split=7 -D max_depth=2)")
     s.add_argument("-o", "--output", default=None, help="output EXR (a PNG preview is written beside it)")
+    s.add_argument("-s", "--sensor", type=nonnegative_int, default=0, help="index of the sensor to render with")
+    s.add_argument("-t", "--threads", type=positive_int, default=None, help="number of render threads")
+    s.add_argument("-a", "--append", action="append", metavar="PATHS",
+                   help="add ';'-separated folders to the search path of the scene's files")
+    s.add_argument("-v", "--verbose", action="count", default=0, help="more of Mitsuba's log (repeatable)")
     s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("reference", help="render (or continue) the cached volpath ground truth of a config")
     s.add_argument("config")
-    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
-    s.add_argument("--spp", type=_positive_int, default=None, help="stop at this many spp")
-    s.add_argument("--noise", type=float, default=None, help="stop at this relative noise (RMS stderr / mean)")
-    s.add_argument("--batch", type=_positive_int, default=None, help="spp per batch (default: the config's)")
-    s.add_argument("--max-time", type=float, default=None, help="stop this run after so many seconds (resumable)")
+    add_resolution(s)
+    s.add_argument("--spp", type=positive_int, default=None, help="stop at this many spp")
+    s.add_argument("--noise", type=positive_float, default=None, help="stop at this relative noise (RMS stderr / mean)")
+    s.add_argument("--batch", type=positive_int, default=None, help="spp per batch (default: the config's)")
+    s.add_argument("--max-time", type=positive_float, default=None, help="stop this run after so many seconds (resumable)")
     s.add_argument("-o", "--output", default=None, help="also write mean (+ .stderr.exr, .png) here")
     s.add_argument("--quiet", action="store_true")
     from .reference.distributed import add_cli_options
@@ -309,29 +407,40 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("compare", help="error metrics of image A against reference B, and an error map")
-    s.add_argument("a")
-    s.add_argument("b")
+    s.add_argument("a", help="test image (OpenEXR, PNG, HDR, PFM, ...: anything mi.Bitmap reads)")
+    s.add_argument("b", help="reference image")
     s.add_argument("--stderr", default=None, help="B's standard-error EXR (default: B.stderr.exr if present)")
     s.add_argument("--error-map", default=None, help="error map PNG (default: A.error.png)")
+    s.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("scene", help="write a config as Mitsuba scene XML + .vol grids")
     s.add_argument("config")
     s.add_argument("folder")
-    s.add_argument("--spp", type=_positive_int, default=4)
-    s.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), default=None)
+    s.add_argument("--spp", type=positive_int, default=4)
+    add_resolution(s)
+    s.add_argument("--integrator", "-i", default="gaussian_cone", help="the scene's integrator")
     s.set_defaults(func=cmd_scene)
+
+    s = sub.add_parser("orbit", help="turntable of a config; prints frames per second")
+    s.add_argument("config")
+    s.add_argument("--frames", type=positive_int, default=24)
+    add_resolution(s, default=(256, 256))
+    s.add_argument("--spp", type=positive_int, default=1)
+    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    s.add_argument("-o", "--output", default=None, help="GIF (default out/<config>_orbit.gif)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_orbit)
 
     s = sub.add_parser("main", help="render a real volume with gaussian_cone and volpath; print time and error")
     s.add_argument("config", nargs="?", default="engine")
-    s.add_argument("--res", type=_positive_int, default=64)
-    s.add_argument("--spp", type=_positive_int, default=16, help="gaussian_cone samples per pixel")
-    s.add_argument("--ref-spp", type=_positive_int, default=512)
+    add_resolution(s, default=64, square=True)
+    s.add_argument("--spp", type=positive_int, default=16, help="gaussian_cone samples per pixel")
+    s.add_argument("--ref-spp", type=positive_int, default=512)
     s.add_argument("--out", default="out")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_main)
 
-    from .orbit import add_parser as add_orbit
     from .reference.bench import add_parser as add_bench
     from .reference.evaluate import add_parser as add_eval
     from .reference.paper_figures import add_parser as add_figures
@@ -339,8 +448,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_eval(sub)
     add_figures(sub)
     add_bench(sub)
-    add_orbit(sub)
+    for sp in sub.choices.values():
+        _add_variant(sp)
     return p
+
+
+def _command_of(argv) -> str:
+    """The subcommand named on a command line (for the error prefix), skipping the variant option's value."""
+    argv = [str(a) for a in argv]
+    for i, a in enumerate(argv):
+        if not a.startswith("-") and (i == 0 or argv[i - 1] not in _VARIANT_FLAGS):
+            return a
+    return ""
 
 
 def main(argv=None) -> int:
@@ -348,17 +467,17 @@ def main(argv=None) -> int:
     try:
         args = build_parser().parse_args([str(a) for a in argv])
     except CLIError as e:
-        skip = {"--variant"}
-        cmd = next((a for i, a in enumerate(map(str, argv)) if not a.startswith("-")
-                    and (i == 0 or str(argv[i - 1]) not in skip)), "")
-        print(f"volcone {cmd}: error: {e}".replace("volcone : ", "volcone: "), file=sys.stderr)
+        print(f"volcone {_command_of(argv)}: error: {e}".replace("volcone : ", "volcone: "), file=sys.stderr)
         return 2
-    from .backend import BackendError
+    from .backend import BackendError, check_variant
     from .config import ConfigError
     try:
+        if args.command != "doctor":
+            check_variant(args.variant)  # before anything is loaded: refused in one line, not a traceback
         return args.func(args) or 0
-    except (CLIError, ConfigError, BackendError, OSError, ValueError) as e:
-        print(f"volcone {args.command}: error: {e}", file=sys.stderr)
+    except (CLIError, ConfigError, BackendError, DefineError, OSError, ValueError) as e:
+        msg = " ".join(str(e).split("\n"))
+        print(f"volcone {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"volcone {args.command}: interrupted; finished work is kept (reference batches resume)",

@@ -21,7 +21,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "volume": {"dataset": None, "file": None, "dims": None, "dtype": None, "spacing": None,
                "byte_order": "little", "resample": None, "downsample": 1},
     "transfer": {"kind": "opacity", "values": None, "alpha": None, "extinction": None, "color": None,
-                 "density_scale": 1.0, "name": ""},
+                 "density_scale": 1.0, "name": "",
+                 # instead of the points: a ParaView colour-map / opacity JSON (path relative to the config),
+                 # its preset name and its Scalar Opacity Unit Distance; or auto = true (from the histogram)
+                 "paraview": None, "paraview_name": None, "unit_distance": 1.0, "auto": False},
     "camera": {"azimuth": 30.0, "elevation": 20.0, "distance": 2.4, "fov": 35.0, "up": [0.0, 0.0, 1.0],
                "resolution": [512, 512], "target": [0.0, 0.0, 0.0], "sampler": "multijitter"},
     "lighting": {"model": "ao", "ambient": 1.0, "ao_half_angle": 20.0, "sun_direction": [-0.5, -0.3, -1.0],
@@ -137,6 +140,20 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
         v["resample"] = [_check_int(w("volume", "resample"), x, 1, 1 << 14) for x in v["resample"]]
     v["downsample"] = _check_int(w("volume", "downsample"), v["downsample"], 1, 64)
 
+    t = tables["transfer"]
+    if not isinstance(t["auto"], bool):
+        raise ConfigError(f"{w('transfer', 'auto')}: expected true or false, got {t['auto']!r}")
+    if t["paraview"] is not None and (not isinstance(t["paraview"], str) or not t["paraview"].strip()):
+        raise ConfigError(f"{w('transfer', 'paraview')}: expected a path to a ParaView colour-map JSON, got "
+                          f"{t['paraview']!r}")
+    points = [k for k in ("values", "alpha", "extinction", "color") if t[k] is not None]
+    if (t["paraview"] is not None or t["auto"]) and points:
+        raise ConfigError(f"{source}: [transfer] gives {'paraview' if t['paraview'] else 'auto'} and control "
+                          f"points {points}; accepted: one of them")
+    if t["paraview"] is not None and t["auto"]:
+        raise ConfigError(f"{source}: [transfer] gives both paraview and auto = true; accepted: one of them")
+    t["unit_distance"] = _check_num(w("transfer", "unit_distance"), t["unit_distance"], 0.0, lo_open=True)
+
     c = tables["camera"]
     c["azimuth"] = _check_num(w("camera", "azimuth"), c["azimuth"])
     c["elevation"] = _check_num(w("camera", "elevation"), c["elevation"], -89.9, 89.9)
@@ -192,6 +209,24 @@ def load_config(name_or_path: str | Path) -> Config:
         d = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return from_dict(d, str(p))
+
+
+def config_for_volume(path: str | Path, **tables) -> Config:
+    """A config for a volume file (or DICOM folder) without one: the default transfer function from its
+    histogram (:func:`volcone.transfer.default_for`), ambient occlusion and a sun (``model = "both"``), the
+    default camera; ``tables`` update it (e.g. ``camera={"resolution": [256, 256]}``)."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"volume {str(path)!r} does not exist")
+    name = p.name
+    for ext in (".nii.gz", ".raw.gz"):
+        if name.lower().endswith(ext):
+            name = name[: -len(ext)]
+    d = {"name": Path(name).stem, "description": f"{p.name} with the default transfer function (histogram)",
+         "volume": {"file": str(p.resolve())}, "transfer": {"auto": True}, "lighting": {"model": "both"}}
+    for k, v in tables.items():
+        d.setdefault(k, {}).update(v)
     return from_dict(d, str(p))
 
 

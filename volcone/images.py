@@ -1,4 +1,5 @@
-"""Image I/O for volcone: OpenEXR (linear float32 RGB), 8-bit sRGB PNG, atomic writes.
+"""Image I/O for volcone through Mitsuba's ``mi.Bitmap``: OpenEXR (linear float32 RGB), 8-bit sRGB PNG, the
+other formats Mitsuba reads (RGBE/HDR, PFM, JPEG, ...), atomic writes.
 
 All images are numpy arrays of shape ``(height, width, 3)`` holding *linear* RGB (Rec. 709 / sRGB
 primaries). Anything numpy can view (``mi.Bitmap``, ``mi.TensorXf``) is accepted through
@@ -6,7 +7,8 @@ primaries). Anything numpy can view (``mi.Bitmap``, ``mi.TensorXf``) is accepted
 file and a failed write leaves no trace (an older file at the same path is kept untouched).
 
 EXR metadata is stored losslessly as a single JSON string header attribute (``volcone``), because
-OpenEXR's own float attributes are 32-bit only; read it back with :func:`read_exr_metadata`.
+OpenEXR's own float attributes are 32-bit only; read it back with :func:`read_exr_metadata`. ``mi.Bitmap``
+needs no Mitsuba variant to be set.
 """
 from __future__ import annotations
 
@@ -20,7 +22,8 @@ from typing import Any, Iterator
 import numpy as np
 
 __all__ = ["atomic_write", "as_rgb", "luminance", "srgb_encode", "to_srgb8", "apply_colormap",
-           "write_exr", "read_exr", "read_exr_metadata", "write_png", "METADATA_ATTRIBUTE"]
+           "write_exr", "read_exr", "read_image", "read_exr_metadata", "write_png", "read_png8", "json_default",
+           "IMAGE_FORMATS", "METADATA_ATTRIBUTE"]
 
 #: Name of the EXR header attribute holding the JSON-encoded metadata dict.
 METADATA_ATTRIBUTE = "volcone"
@@ -120,7 +123,8 @@ def apply_colormap(values: Any, vmin: float = 0.0, vmax: float = 1.0, cmap: str 
     return np.ascontiguousarray(rgba[..., :3])
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as numbers and lists, paths as str."""
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):
@@ -130,60 +134,87 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"type {type(obj).__name__} is not JSON serializable")
 
 
+_json_default = json_default  # the old private name, still imported by reference/groundtruth.py
+
+
+def _bitmap_module():
+    """Mitsuba's Bitmap and Struct (variant-independent: usable before any ``mi.set_variant``)."""
+    import mitsuba as mi
+
+    return mi
+
+
 def write_exr(path: str | os.PathLike, rgb: Any, metadata: dict | None = None) -> None:
-    """Write a linear RGB image as a float32, ZIP-compressed scanline OpenEXR file (atomically).
+    """Write a linear RGB image as a float32 OpenEXR file through ``mi.Bitmap`` (atomically).
 
     ``metadata`` (str keys; JSON-serializable values, numpy scalars/arrays and paths allowed) is stored
-    losslessly in the header attribute :data:`METADATA_ATTRIBUTE`.
+    losslessly as one JSON string in the header attribute :data:`METADATA_ATTRIBUTE`.
     """
-    import OpenEXR
-
+    mi = _bitmap_module()
     pixels = np.ascontiguousarray(as_rgb(rgb, f"write_exr({os.fspath(path)!r}): rgb"), dtype=np.float32)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    text = None
     if metadata:
         try:
-            header[METADATA_ATTRIBUTE] = json.dumps(dict(metadata), default=_json_default, sort_keys=True)
+            text = json.dumps(dict(metadata), default=json_default, sort_keys=True)
         except (TypeError, ValueError) as e:
             raise ValueError(f"write_exr({os.fspath(path)!r}): metadata must be a dict of JSON-serializable "
                              f"values (str, int, float, bool, None, lists, dicts, numpy scalars/arrays): {e}") from e
+    bmp = mi.Bitmap(pixels, mi.Bitmap.PixelFormat.RGB)
+    if text is not None:
+        bmp.metadata()[METADATA_ATTRIBUTE] = text
     with atomic_write(path) as tmp:
-        OpenEXR.File(header, {"RGB": pixels}).write(str(tmp))
+        bmp.write(str(tmp), mi.Bitmap.FileFormat.OpenEXR)
 
 
-def _open_exr(path: str | os.PathLike, **kwargs):
-    import OpenEXR
+#: Image formats :func:`read_image` reads (Mitsuba's Bitmap readers), by file ending.
+IMAGE_FORMATS = (".exr", ".png", ".hdr", ".rgbe", ".pfm", ".ppm", ".jpg", ".jpeg", ".tga", ".bmp")
 
+
+def _open_bitmap(path: str | os.PathLike):
+    mi = _bitmap_module()
     path = os.fspath(path)
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"EXR file not found: {path!r}")
+        raise FileNotFoundError(f"image file not found: {path!r}")
     try:
-        return OpenEXR.File(path, **kwargs)
-    except Exception as e:  # OpenEXR raises RuntimeError/ValueError for non-EXR or damaged files
-        raise ValueError(f"cannot read {path!r} as an OpenEXR image: {e}") from e
+        return mi.Bitmap(path)
+    except Exception as e:  # Mitsuba raises RuntimeError for unknown or damaged files
+        detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"cannot read {path!r} as an image (accepted: OpenEXR, PNG, RGBE/HDR, PFM, PPM, JPEG, "
+                         f"TGA, BMP): {detail}") from None
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image through ``mi.Bitmap`` as linear RGB float32 (h, w, 3).
+
+    OpenEXR, RGBE (.hdr) and PFM are taken as linear; 8/16-bit formats (PNG, JPEG, ...) as sRGB-encoded and
+    linearized. Grey images are replicated to RGB; alpha and other channels are dropped.
+    """
+    mi = _bitmap_module()
+    bmp = _open_bitmap(path)
+    PF = mi.Bitmap.PixelFormat
+    if bmp.pixel_format() == PF.RGB and bmp.component_format() == mi.Struct.Type.Float32:
+        return np.array(bmp, dtype=np.float32, copy=True)  # as stored, bit for bit
+    try:
+        if bmp.pixel_format() in (PF.Y, PF.YA):
+            grey = bmp.convert(PF.Y, mi.Struct.Type.Float32, srgb_gamma=False)
+            return np.repeat(np.array(grey, dtype=np.float32).reshape(bmp.height(), bmp.width(), 1), 3, axis=2)
+        rgb = bmp.convert(PF.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+    except Exception as e:
+        raise ValueError(f"{os.fspath(path)!r}: cannot convert its {bmp.pixel_format()} pixels to RGB: {e}") from None
+    return np.array(rgb, dtype=np.float32, copy=True)
 
 
 def read_exr(path: str | os.PathLike) -> np.ndarray:
-    """Read an OpenEXR file as linear RGB float32 (h, w, 3).
-
-    Uses channels R, G, B (any pixel type, converted to float32; alpha and other channels ignored),
-    or a single Y channel replicated to grey RGB.
-    """
-    channels = {name: ch.pixels for name, ch in _open_exr(path, separate_channels=True).channels().items()}
-    if all(c in channels for c in "RGB"):
-        planes = [channels[c] for c in "RGB"]
-    elif "Y" in channels:
-        planes = [channels["Y"]] * 3
-    else:
-        raise ValueError(f"{os.fspath(path)!r}: expected EXR channels R, G, B (or Y), found {sorted(channels)}")
-    return np.stack(planes, axis=-1).astype(np.float32, copy=False)
+    """Read an OpenEXR (or any :func:`read_image` format) as linear RGB float32 (h, w, 3)."""
+    return read_image(path)
 
 
 def read_exr_metadata(path: str | os.PathLike) -> dict:
     """The metadata dict written by :func:`write_exr` (``{}`` if the file has none)."""
-    header = _open_exr(path, header_only=True).header()
-    raw = header.get(METADATA_ATTRIBUTE)
-    if raw is None:
+    props = _open_bitmap(path).metadata()
+    if METADATA_ATTRIBUTE not in props:
         return {}
+    raw = props[METADATA_ATTRIBUTE]
     try:
         return json.loads(raw)
     except (TypeError, json.JSONDecodeError) as e:
@@ -191,17 +222,29 @@ def read_exr_metadata(path: str | os.PathLike) -> dict:
 
 
 def write_png(path: str | os.PathLike, rgb_linear: Any, exposure: float = 1.0) -> None:
-    """Write an 8-bit sRGB PNG (atomically).
+    """Write an 8-bit sRGB PNG through ``mi.Bitmap`` (atomically).
 
     A float image is taken as linear RGB and encoded with :func:`to_srgb8` (``exposure`` applied);
     a uint8 image is taken as already display-encoded and written as is (``exposure`` ignored).
     """
-    import imageio.v3 as iio
-
+    mi = _bitmap_module()
     arr = np.asarray(rgb_linear)
     if arr.dtype == np.uint8:
         pixels = np.ascontiguousarray(as_rgb(arr, f"write_png({os.fspath(path)!r})").astype(np.uint8))
     else:
-        pixels = to_srgb8(as_rgb(arr, f"write_png({os.fspath(path)!r})"), exposure)
+        pixels = np.ascontiguousarray(to_srgb8(as_rgb(arr, f"write_png({os.fspath(path)!r})"), exposure))
+    bmp = mi.Bitmap(pixels, mi.Bitmap.PixelFormat.RGB)
+    bmp.set_srgb_gamma(True)
     with atomic_write(path) as tmp:
-        iio.imwrite(tmp, pixels, extension=".png")
+        bmp.write(str(tmp), mi.Bitmap.FileFormat.PNG)
+
+
+def read_png8(path: str | os.PathLike) -> np.ndarray:
+    """An 8-bit image file's pixels as stored, (h, w, 3) uint8 (no linearization), through ``mi.Bitmap``."""
+    mi = _bitmap_module()
+    bmp = _open_bitmap(path)
+    if bmp.component_format() != mi.Struct.Type.UInt8:
+        raise ValueError(f"{os.fspath(path)!r}: expected 8-bit pixels, the file has {bmp.component_format()}")
+    rgb = bmp if bmp.pixel_format() == mi.Bitmap.PixelFormat.RGB else \
+        bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=bmp.srgb_gamma())
+    return np.array(rgb, dtype=np.uint8, copy=True)

@@ -1,4 +1,7 @@
-"""Rendering a config with any integrator, with honest timings (first render vs warm), and its reference."""
+"""Rendering with honest timings: one timed render (:func:`render_timed`), and a config's first and warm renders.
+
+The volpath ground truth of a config lives one layer up, in :mod:`volcone.reference.harness`.
+"""
 from __future__ import annotations
 
 import time
@@ -8,23 +11,49 @@ import numpy as np
 
 from .config import Config
 
+__all__ = ["Timed", "render_timed", "render_config"]
+
 
 @dataclass
 class Timed:
-    image: np.ndarray  # (h, w, 3) float32 linear RGB
+    """One render: ``image`` (h, w, 3) float32 linear RGB, wall ``seconds`` (evaluation and sync included),
+    and ``compile_seconds``: Dr.Jit's code generation and LLVM/PTX compilation of kernels not found in its
+    cache (None unless asked for)."""
+
+    image: np.ndarray
     seconds: float
+    compile_seconds: float | None = None
 
 
-def _render_once(scene, integrator, spp: int, seed: int) -> Timed:
+def render_timed(scene, integrator=None, spp: int = 0, seed: int = 0, sensor: int = 0,
+                 compile_time: bool = False) -> Timed:
+    """``mi.render`` timed from the call until the image is evaluated (``dr.eval`` + ``dr.sync_thread``: LLVM
+    kernels run asynchronously, so a timer read earlier would stop before the work).
+
+    ``spp`` 0 keeps the scene's sampler count; ``integrator`` None the scene's own. With ``compile_time``
+    the kernel history is recorded to report the compilation part of ``seconds``.
+    """
     import drjit as dr
     import mitsuba as mi
 
-    t0 = time.perf_counter()
-    img = mi.render(scene, integrator=integrator, spp=spp, seed=seed)
-    dr.eval(img)
-    dr.sync_thread()
-    img = np.array(img, dtype=np.float32)[..., :3]
-    return Timed(img, time.perf_counter() - t0)
+    if compile_time:
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()  # clears it
+    try:
+        t0 = time.perf_counter()
+        img = mi.render(scene, integrator=integrator, spp=spp, seed=seed, sensor=sensor)
+        dr.eval(img)
+        dr.sync_thread()
+        seconds = time.perf_counter() - t0
+    finally:
+        hist = dr.kernel_history() if compile_time else []
+        if compile_time:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+    compile_s = None
+    if compile_time:
+        compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist
+                        if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit", True)) / 1000.0
+    return Timed(np.array(img, dtype=np.float32)[..., :3], seconds, compile_s)
 
 
 def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, resolution=None,
@@ -40,38 +69,23 @@ def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, 
 
     scene = load_scene(cfg, spp=spp, resolution=resolution, integrator=None)
     integ = mi.load_dict(integrator_dict(cfg, integrator, **(params or {})))
-    first = _render_once(scene, integ, spp, seed)
+    first = render_timed(scene, integ, spp, seed)
     warm = None
     for _ in range(warm_runs):
-        warm = _render_once(scene, integ, spp, seed)
+        warm = render_timed(scene, integ, spp, seed)
     return first.image, first.seconds, (warm.seconds if warm else None)
 
 
-def reference_payload(cfg: Config, resolution) -> dict:
-    """Everything that changes volpath's image of a config (the cone parameters do not)."""
-    d = cfg.to_dict()
-    d.pop("cone", None)
-    d.pop("reference", None)
-    d.pop("description", None)
-    d.pop("paper", None)
-    d["camera"]["resolution"] = list(resolution)
-    d["camera"].pop("sampler", None)  # references always use the independent sampler
-    return d
+_MOVED = {"reference_for": "volcone.reference.harness", "reference_payload": "volcone.reference.harness"}
 
 
-def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None, target_rel_noise=None,
-                  max_time_s=None, progress=True, cache_root=None):
-    """The cached volpath (max_depth=2) reference of ``cfg`` (rendered or continued as needed)."""
-    from .paths import cache_dir
-    from .reference.groundtruth import render_reference
-    from .scene import load_scene
+def __getattr__(name):
+    # Compatibility for callers not yet switched (reference/distributed.py, some tests): the reference harness
+    # moved up a layer. Only these two names are forwarded, on first use; volcone's library never calls them.
+    if name in _MOVED:
+        import importlib
+        import warnings
 
-    res = tuple(resolution or cfg.camera["resolution"])
-    r = cfg.reference
-    return render_reference(
-        lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
-        reference_payload(cfg, res),
-        cache_root=cache_root or (cache_dir() / "reference"),
-        spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],
-        target_rel_noise=(target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)),
-        max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress)
+        warnings.warn(f"volcone.render.{name} moved to {_MOVED[name]}.{name}", DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import re
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -25,7 +26,7 @@ from .config import Config, ConfigError
 @functools.lru_cache(maxsize=4)
 def _grids_cached(key: str):
     d = json.loads(key)
-    from . import procedural, transfer, volumes
+    from . import procedural, volumes
 
     v = d["volume"]
     src = d["source"]
@@ -47,11 +48,31 @@ def _grids_cached(key: str):
         vol = volumes.downsample(vol, v["downsample"])
     if v["resample"] is not None:
         vol = volumes.resample_to(vol, tuple(v["resample"]))
-    tf_table = {k: val for k, val in d["transfer"].items() if val is not None}
-    tf = transfer.TransferFunction.from_dict(tf_table, where=f"{src}: [transfer]")
+    tf = transfer_function(d["transfer"], vol, src)
     sigma_t, albedo = tf.apply(vol)
     return np.ascontiguousarray(sigma_t, np.float32), np.ascontiguousarray(albedo, np.float32), \
         tuple(float(s) for s in vol.world_size_xyz)
+
+
+def transfer_function(table: dict, volume, source: str = "<dict>"):
+    """The :class:`~volcone.transfer.TransferFunction` of a config's ``[transfer]`` table: its control points,
+    a ParaView JSON (``paraview``, relative to the config's folder) or the histogram default (``auto``)."""
+    from . import transfer
+
+    where = f"{source}: [transfer]"
+    t = dict(table)
+    paraview, pv_name, unit, auto = (t.pop(k, None) for k in ("paraview", "paraview_name", "unit_distance", "auto"))
+    if auto:
+        tf = transfer.default_for(volume)
+        tf.density_scale = float(t.get("density_scale", 1.0))
+        return tf
+    if paraview is not None:
+        path = Path(paraview)
+        if not path.is_absolute() and source not in ("<dict>", ""):
+            path = Path(source).parent / path
+        return transfer.from_paraview(path, pv_name, unit_distance=unit or 1.0,
+                                      density_scale=float(t.get("density_scale", 1.0)), where=where)
+    return transfer.TransferFunction.from_dict({k: v for k, v in t.items() if v is not None}, where=where)
 
 
 def check_grids(grids, where: str = "scene_dict(grids=...)"):
@@ -189,85 +210,231 @@ def load_scene(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
 
 # ---------------------------------------------------------------- XML
 
+#: Tags of volcone's Python plugins, which Mitsuba's plugin manager does not know the kind of.
+PLUGIN_TAGS = {"cone_phase": "phase", "cone_light": "emitter", "gaussian_cone": "integrator",
+               "cone_mc": "integrator", "voxel_cone": "integrator", "sat": "integrator", "slice_dos": "integrator"}
+#: The XML tag of a nested plugin by the name of the parameter that holds it, where its type does not say.
+_KEY_TAGS = {"integrator": "integrator", "sensor": "sensor", "film": "film", "sampler": "sampler",
+             "rfilter": "rfilter", "bsdf": "bsdf", "interior": "medium", "exterior": "medium",
+             "phase": "phase", "phase_0": "phase", "phase_1": "phase", "sigma_t": "volume", "albedo": "volume"}
+#: Integrator parameters the exported XML declares as ``<default>``s (settable with ``-D name=value``).
+MAIN_KNOBS = {"gaussian_cone": ("preset", "split", "shadow_split"), "volpath": ("max_depth",),
+              "cone_mc": ("split",), "voxel_cone": ("split",)}
+#: The ``<default>`` names of the film size and the sample count, as in Mitsuba's example scenes.
+RESOLUTION_PARAMS, SPP_PARAM = ("resx", "resy"), "spp"
 
-def _xml_value(name: str, v) -> str:
+
+def _plugin_tag(plugin: str, key: str) -> str:
+    import mitsuba as mi
+
+    if plugin in PLUGIN_TAGS:
+        return PLUGIN_TAGS[plugin]
+    kind = str(mi.PluginManager.instance().plugin_type(plugin)).split(".")[-1]
+    tag = {"Shape": "shape", "BSDF": "bsdf", "Medium": "medium", "PhaseFunction": "phase", "Volume": "volume",
+           "Emitter": "emitter", "Sensor": "sensor", "Film": "film", "Sampler": "sampler", "Integrator": "integrator",
+           "ReconstructionFilter": "rfilter", "Texture": "texture"}.get(kind) or _KEY_TAGS.get(key)
+    if tag is None:
+        raise ConfigError(f"cannot write plugin {plugin!r} (parameter {key!r}) as Mitsuba XML: unknown plugin kind")
+    return tag
+
+
+class XmlParam:
+    """A value written as ``$name`` with ``<default name="name" value="..."/>`` at the top of the scene."""
+
+    def __init__(self, name: str, value):
+        self.name, self.value = name, value
+
+
+def _fmt(v) -> str:
+    return repr(float(v))  # float(): numpy scalars' repr is 'np.float64(...)'
+
+
+def _xml_property(name: str, v, defaults: dict) -> str:
+    if isinstance(v, XmlParam):
+        defaults[v.name] = v.value
+        text = _xml_property(name, v.value, {})
+        return re.sub(r'value="[^"]*"', f'value="${v.name}"', text, count=1)
     if isinstance(v, bool):
         return f'<boolean name="{name}" value="{str(v).lower()}"/>'
-    if isinstance(v, int):
-        return f'<integer name="{name}" value="{v}"/>'
-    if isinstance(v, float):
-        return f'<float name="{name}" value="{float(v)!r}"/>'
+    if isinstance(v, (int, np.integer)):
+        return f'<integer name="{name}" value="{int(v)}"/>'
+    if isinstance(v, (float, np.floating)):
+        return f'<float name="{name}" value="{_fmt(v)}"/>'
     if isinstance(v, str):
         return f'<string name="{name}" value={quoteattr(v)}/>'
     if isinstance(v, dict) and v.get("type") == "rgb":
-        return f'<rgb name="{name}" value="{", ".join(repr(float(x)) for x in v["value"])}"/>'
-    if isinstance(v, (list, tuple)) and len(v) == 3:
-        x, y, z = (repr(float(c)) for c in v)  # float(): numpy scalars' repr is 'np.float64(...)'
+        return f'<rgb name="{name}" value="{", ".join(_fmt(x) for x in v["value"])}"/>'
+    if hasattr(v, "matrix"):  # mi.ScalarTransform4d / 4f
+        m = np.array(v.matrix, dtype=np.float64).reshape(4, 4)
+        return f'<transform name="{name}"><matrix value="{" ".join(_fmt(x) for x in m.ravel())}"/></transform>'
+    if isinstance(v, (list, tuple)) and len(v) == 3 and all(isinstance(c, (int, float, np.number)) for c in v):
+        x, y, z = (_fmt(c) for c in v)
         return f'<vector name="{name}" x="{x}" y="{y}" z="{z}"/>'
     raise ConfigError(f"cannot write parameter {name}={v!r} as Mitsuba XML")
 
 
-def _xml_plugin(tag: str, d: dict, indent: str, name: str | None = None) -> str:
-    attrs = f' type="{d["type"]}"' + (f' name="{name}"' if name else "")
-    lines = [f"{indent}<{tag}{attrs}>"]
+def _xml_plugin(key: str, d: dict, indent: str, defaults: dict, top: bool = False) -> list[str]:
+    tag = _plugin_tag(d["type"], key)
+    ident = "" if tag in ("integrator", "sensor") and top else (f' id="{key}"' if top else f' name="{key}"')
+    inner = []
     for k, v in d.items():
         if k == "type":
             continue
         if isinstance(v, dict) and "type" in v and v["type"] != "rgb":
-            lines.append(_xml_plugin("phase", v, indent + "    ", name=k))
+            inner += _xml_plugin(k, v, indent + "    ", defaults)
         else:
-            lines.append(indent + "    " + _xml_value(k, v))
-    lines.append(f"{indent}</{tag}>")
-    return "\n".join(lines)
+            inner.append(indent + "    " + _xml_property(k, v, defaults))
+    if not inner:
+        return [f'{indent}<{tag} type="{d["type"]}"{ident}/>']
+    return [f'{indent}<{tag} type="{d["type"]}"{ident}>'] + inner + [f"{indent}</{tag}>"]
+
+
+def dict_to_xml(scene: dict, comment: str | None = None) -> str:
+    """A ``mi.load_dict`` scene dict as Mitsuba XML (version 3.0.0): the same plugins, parameters and values.
+
+    Values may be bools, ints, floats, strings, RGB dicts, 3-vectors, ``mi.ScalarTransform4*`` (written as
+    their matrix, so XML and dict scenes are the same to the last bit) and :class:`XmlParam` (written as
+    ``$name`` with a ``<default>``). Objects such as ``mi.VolumeGrid`` cannot be written: give such a
+    volume a ``filename`` instead.
+    """
+    if scene.get("type") != "scene":
+        raise ConfigError(f"dict_to_xml: expected a scene dict (type 'scene'), got type {scene.get('type')!r}")
+    defaults: dict = {}
+    body = []
+    first = [k for k in ("integrator", "sensor") if k in scene]  # Mitsuba's own scenes start with these
+    for k in first + [k for k in scene if k not in first]:
+        v = scene[k]
+        if k == "type":
+            continue
+        if not (isinstance(v, dict) and "type" in v):
+            raise ConfigError(f"dict_to_xml: top-level entry {k!r} is not a plugin dict")
+        body += _xml_plugin(k, v, "    ", defaults, top=True)
+    head = ['<scene version="3.0.0">'] + ([f"    <!-- {comment} -->"] if comment else [])
+    head += [f'    <default name="{n}" value={quoteattr(str(_default_text(val)))}/>' for n, val in defaults.items()]
+    return "\n".join(head + body + ["</scene>", ""])
+
+
+def _default_text(v) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, (float, np.floating)):
+        return _fmt(v)
+    return str(v)
+
+
+def integrator_option(integrator, name: str):
+    """An integrator's parameter value as loaded: its attribute, or that of its ``options`` (None if neither)."""
+    v = getattr(integrator, name, None)
+    if v is None:
+        v = getattr(getattr(integrator, "options", None), name, None)
+    return v
+
+
+def _knob_defaults(name: str, given: dict) -> dict:
+    """The integrator's main knobs (:data:`MAIN_KNOBS`) with their values: given, else the plugin's own."""
+    knobs = MAIN_KNOBS.get(name, ())
+    out = {k: given[k] for k in knobs if k in given}
+    missing = [k for k in knobs if k not in given]
+    if missing:
+        import mitsuba as mi
+
+        try:
+            obj = mi.load_dict(dict(given))
+        except Exception:  # an integrator that cannot be built here: declare only what the config gives
+            obj = None
+        for k in missing:
+            v = integrator_option(obj, k)
+            if isinstance(v, (bool, int, float, str)):
+                out[k] = v
+    return {k: out[k] for k in knobs if k in out}
 
 
 def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=None,
                     integrator: str = "gaussian_cone") -> Path:
     """Write ``scene.xml`` with ``sigma_t.vol`` and ``albedo.vol`` into ``folder``; return the XML path.
 
-    ``mi.load_file(path)`` renders it after ``volcone.register()``. Files are written atomically.
+    The XML is :func:`dict_to_xml` of :func:`scene_dict` (the dict ``load_scene`` gives Mitsuba), with the
+    grids written by ``mi.VolumeGrid.write`` and referenced by file name, and ``<default>``s for the film
+    size (``resx``, ``resy``), the sample count (``spp``) and the integrator's main knobs
+    (:data:`MAIN_KNOBS`), so ``mi.load_file(path, spp=64)`` or ``volcone render scene.xml -D spp=64``
+    change them. ``mi.load_file(path)`` renders it after ``volcone.register()``. Files are written atomically.
     """
-    from .volumes import write_vol
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    sigma_t, albedo, world = medium_grids(cfg)
-    write_vol(folder / "sigma_t.vol", sigma_t[..., None], (0, 0, 0), (1, 1, 1))
-    write_vol(folder / "albedo.vol", albedo, (0, 0, 0), (1, 1, 1))
-    w = [float(x) for x in world]
-    half = [0.5 * x for x in w]
-    origin, target, up = camera_pose(cfg, w)
-    width, height = resolution or cfg.camera["resolution"]
-    f = lambda v: ", ".join(repr(float(x)) for x in v)  # noqa: E731
-    grid_tf = (f'<transform name="to_world"><scale value="{f(w)}"/>'
-               f'<translate value="{f([-h for h in half])}"/></transform>')
-    parts = ['<scene version="3.0.0">',
-             f'    <!-- volcone config {cfg.name} ({cfg.source}) -->',
-             _xml_plugin("integrator", integrator_dict(cfg, integrator), "    "),
-             f'''    <sensor type="perspective">
-        <float name="fov" value="{cfg.camera['fov']!r}"/>
-        <string name="fov_axis" value="smaller"/>
-        <transform name="to_world"><lookat origin="{f(origin)}" target="{f(target)}" up="{f(up)}"/></transform>
-        <sampler type="{cfg.camera['sampler']}"><integer name="sample_count" value="{int(spp)}"/></sampler>
-        <film type="hdrfilm"><integer name="width" value="{int(width)}"/><integer name="height" value="{int(height)}"/>
-            <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
-    </sensor>''',
-             f'''    <shape type="cube">
-        <transform name="to_world"><scale value="{f(half)}"/></transform>
-        <bsdf type="null"/>
-        <medium type="heterogeneous" name="interior">
-            <float name="scale" value="1.0"/>
-            <volume type="gridvolume" name="sigma_t"><string name="filename" value="sigma_t.vol"/>{grid_tf}</volume>
-            <volume type="gridvolume" name="albedo"><string name="filename" value="albedo.vol"/>{grid_tf}</volume>
-{_xml_plugin("phase", _phase_dict(cfg.lighting), " " * 12)}
-        </medium>
-    </shape>''']
-    for name, em in _emitter_dicts(cfg.lighting).items():
-        parts.append(_xml_plugin("emitter", em, "    ", name=None))
-    parts.append("</scene>\n")
     from .images import atomic_write
 
+    folder = Path(folder)
+    d = scene_dict(cfg, spp=spp, resolution=resolution, integrator=integrator)
+    film, sampler = d["sensor"]["film"], d["sensor"]["sampler"]
+    film["width"] = XmlParam(RESOLUTION_PARAMS[0], film["width"])
+    film["height"] = XmlParam(RESOLUTION_PARAMS[1], film["height"])
+    sampler["sample_count"] = XmlParam(SPP_PARAM, sampler["sample_count"])
+    integ = d["integrator"]
+    for k, v in _knob_defaults(integrator, integ).items():
+        integ[k] = XmlParam(k, v)
+    grids = {}
+    for name in ("sigma_t", "albedo"):
+        vol = d["volume"]["interior"][name]
+        grids[name] = vol.pop("grid")
+        vol["filename"] = f"{name}.vol"
+    text = dict_to_xml(d, comment=f"volcone config {cfg.name} ({cfg.source})")  # before writing anything
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, grid in grids.items():
+        with atomic_write(folder / f"{name}.vol") as tmp:
+            grid.write(str(tmp))
     out = folder / "scene.xml"
     with atomic_write(out) as tmp:
-        Path(tmp).write_text("\n".join(parts))
+        Path(tmp).write_text(text)
     return out
+
+
+# ---------------------------------------------------------------- reading XML scenes
+
+_DEFAULT_RE = re.compile(r"<default\s+name\s*=\s*[\"']([^\"']+)[\"']\s+value\s*=\s*[\"']([^\"']*)[\"']")
+_REF_RE = re.compile(r"\$(\w+)")
+
+
+def xml_parameters(path: str | Path) -> dict:
+    """The ``$name`` parameters of a Mitsuba XML file: ``{name: default value or None}`` (None: no default)."""
+    text = Path(path).read_text(errors="replace")
+    params = {m.group(1): m.group(2) for m in _DEFAULT_RE.finditer(text)}
+    for m in _REF_RE.finditer(text):
+        params.setdefault(m.group(1), None)
+    return params
+
+
+def load_xml_scene(path: str | Path, params: dict | None = None, resolution=None):
+    """``mi.load_file(path, **params)``, with the film of the first sensor set to ``resolution`` (W, H) if given.
+
+    Where the scene declares :data:`RESOLUTION_PARAMS` they are set; otherwise the film's width and height
+    are rewritten in a copy of the XML, loaded from a string with the scene's folder on the search path.
+    """
+    import mitsuba as mi
+
+    path = Path(path)
+    params = {k: (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in (params or {}).items()}
+    if resolution is None:
+        return mi.load_file(str(path), **params)
+    declared = xml_parameters(path)
+    if all(n in declared for n in RESOLUTION_PARAMS):
+        params.update(zip(RESOLUTION_PARAMS, (str(int(x)) for x in resolution)))
+        return mi.load_file(str(path), **params)
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(path.read_text())
+    film = root.find("sensor/film")
+    if film is None:
+        sensor = root.find("sensor")
+        if sensor is None:
+            raise ConfigError(f"{path}: --res needs a <sensor> in the scene, it has none")
+        film = ET.SubElement(sensor, "film", {"type": "hdrfilm"})
+    for name, value in zip(("width", "height"), resolution):
+        el = next((e for e in film if e.get("name") == name), None)
+        if el is None:
+            el = ET.SubElement(film, "integer", {"name": name})
+        el.tag = "integer"
+        el.set("value", str(int(value)))
+    resolver = mi.Thread.thread().file_resolver()
+    resolver.prepend(str(path.parent.resolve()))
+    try:
+        return mi.load_string(ET.tostring(root, encoding="unicode"), **params)
+    finally:
+        resolver.remove(str(path.parent.resolve()))

@@ -204,3 +204,122 @@ class TransferFunction:
                      allow_negative=True)
         x = x.astype(np.float64, copy=False)  # converted once, shared by the four interpolations
         return self.sigma_t(x), self.albedo(x)
+
+
+# --------------------------------------------------------------------------------------------------
+# ParaView presets and a default from the histogram
+# --------------------------------------------------------------------------------------------------
+
+def from_paraview(path, name: str | None = None, unit_distance: float = 1.0, density_scale: float = 1.0,
+                  where: str = "") -> TransferFunction:
+    """A transfer function from a ParaView colour-map / opacity JSON file (``Save`` in ParaView's colour-map
+    editor, or its presets file): a list of presets (or one preset object) with
+
+    - ``RGBPoints`` ``[x0, r0, g0, b0, x1, ...]``: the colour map (taken as the albedo; values in [0, 1]);
+    - ``Points`` ``[x0, a0, mid0, sharp0, ...]`` (optional): the opacity map; the midpoint / sharpness
+      shaping is not reproduced (linear between points). Without it the opacity ramps linearly from 0 to
+      1 over the colour map's range, ParaView's default for volumes.
+
+    ``name`` picks a preset by its ``Name`` (default: the first). ParaView's opacity is that of a slab of
+    its *Scalar Opacity Unit Distance*; ``unit_distance`` (world units, default 1) converts it to the
+    opacity of one world unit, ``1 - (1 - a)^(1 / unit_distance)``. The control points are the union of
+    both maps' points (each map interpolated at the other's).
+    """
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    w = f"{where}: paraview file {str(p)!r}" if where else f"paraview file {str(p)!r}"
+    if not p.is_file():
+        raise FileNotFoundError(f"{w} does not exist")
+    try:
+        doc = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{w}: not valid JSON ({e})") from None
+    presets = doc if isinstance(doc, list) else [doc]
+    presets = [d for d in presets if isinstance(d, dict) and "RGBPoints" in d]
+    if not presets:
+        raise ValueError(f"{w}: no preset with 'RGBPoints' (a ParaView colour map); accepted: ParaView's "
+                         "colour-map JSON, a list of objects with 'RGBPoints' and optionally 'Points'")
+    if name is not None:
+        chosen = [d for d in presets if d.get("Name") == name]
+        if not chosen:
+            raise ValueError(f"{w}: no preset named {name!r}; presets: {[d.get('Name') for d in presets]}")
+        preset = chosen[0]
+    else:
+        preset = presets[0]
+    if not (math.isfinite(float(unit_distance)) and unit_distance > 0):
+        raise ValueError(f"{w}: unit_distance must be a finite number > 0, got {unit_distance!r}")
+    rgb = np.asarray(preset["RGBPoints"], dtype=np.float64)
+    if rgb.ndim != 1 or rgb.size < 4 or rgb.size % 4:
+        raise ValueError(f"{w}: 'RGBPoints' must hold groups of 4 numbers (x, r, g, b), got {rgb.size} numbers")
+    rgb = rgb.reshape(-1, 4)
+    if "Points" in preset:
+        op = np.asarray(preset["Points"], dtype=np.float64)
+        if op.ndim != 1 or op.size < 4 or op.size % 4:
+            raise ValueError(f"{w}: 'Points' must hold groups of 4 numbers (x, opacity, midpoint, sharpness), "
+                             f"got {op.size} numbers")
+        op = op.reshape(-1, 4)[:, :2]
+    else:
+        op = np.array([[rgb[0, 0], 0.0], [rgb[-1, 0], 1.0]])
+    for label, pts in (("RGBPoints", rgb), ("Points", op)):
+        if np.any(np.diff(pts[:, 0]) < 0):
+            raise ValueError(f"{w}: the x values of {label!r} must be increasing, got {pts[:, 0].tolist()}")
+    xs = np.unique(np.concatenate([rgb[:, 0], op[:, 0]]))
+    colors = np.stack([np.interp(xs, rgb[:, 0], rgb[:, c]) for c in (1, 2, 3)], axis=1)
+    alpha = np.clip(np.interp(xs, op[:, 0], op[:, 1]), 0.0, 1.0)
+    alpha = 1.0 - np.power(1.0 - alpha, 1.0 / float(unit_distance))
+    return TransferFunction(values=xs, colors=np.clip(colors, 0, 1), kind="opacity", amounts=alpha,
+                            density_scale=density_scale, name=str(preset.get("Name", p.stem)))
+
+
+#: The default transfer function's opacity per *voxel* at its control points (see :func:`default_for`).
+DEFAULT_VOXEL_ALPHA = (0.0, 0.0, 0.04, 0.5)
+DEFAULT_COLORS = ((0.9, 0.75, 0.65), (0.9, 0.75, 0.65), (0.92, 0.8, 0.7), (0.96, 0.95, 0.9))
+
+
+def otsu_threshold(x: np.ndarray, bins: int = 256) -> float:
+    """Otsu's threshold of the values ``x``: the split of their histogram with the largest between-class variance."""
+    hist, edges = np.histogram(x, bins=bins)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist).astype(np.float64)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centres)
+    mu0 = m0 / np.maximum(w0, 1)
+    mu1 = (m0[-1] - m0) / np.maximum(w1, 1)
+    between = w0 * w1 * (mu0 - mu1) ** 2
+    return float(edges[int(np.argmax(between[:-1])) + 1])
+
+
+def default_for(volume, sample: int = 1 << 20) -> TransferFunction:
+    """A transfer function for a scan without one, from its histogram (the heuristic of ``volcone render
+    scan.nii.gz``):
+
+    1. the robust range [lo, hi]: the 0.5th and 99.5th percentiles of the values;
+    2. the threshold t: Otsu's split of the values in [lo, hi] (air / background against tissue);
+    3. control points lo, t, t + (hi - t) / 4, hi with opacity per voxel 0, 0, 0.04, 0.5 (the background
+       clear, the first quarter above t thin tissue, the top dense material such as bone near opaque) and
+       albedo from a warm tissue colour to an off-white, converted to opacity per world unit with the mean
+       voxel spacing, ``1 - (1 - a)^(1 / spacing)``.
+
+    Up to ``sample`` voxels (a regular subsample) are used for the statistics.
+    """
+    data = np.asarray(getattr(volume, "data", volume))
+    spacing = float(np.mean(getattr(volume, "spacing_xyz", (1.0, 1.0, 1.0))))
+    flat = data.reshape(-1)
+    step = max(1, flat.size // sample)
+    x = flat[::step].astype(np.float64)
+    lo, hi = (float(v) for v in np.percentile(x, [0.5, 99.5]))
+    if not hi > lo:  # (nearly) constant: one step from the minimum to the maximum
+        lo, hi = float(x.min()), float(x.max())
+        if not hi > lo:
+            hi = lo + 1.0
+    t = otsu_threshold(np.clip(x, lo, hi))
+    t = min(max(t, lo), lo + 0.9 * (hi - lo))
+    values = np.array([lo, t, t + 0.25 * (hi - t), hi])
+    if np.any(np.diff(values) <= 0):
+        values = np.linspace(lo, hi, 4)
+    voxel_alpha = np.array(DEFAULT_VOXEL_ALPHA)
+    alpha = 1.0 - np.power(1.0 - voxel_alpha, 1.0 / spacing)
+    return TransferFunction(values=values, colors=np.array(DEFAULT_COLORS), kind="opacity", amounts=alpha,
+                            name="default (histogram)")

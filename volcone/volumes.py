@@ -1,4 +1,5 @@
-"""Scalar volumes: loading (catalog data sets, raw, NRRD, NumPy, Mitsuba ``.vol``), checks and resizing.
+"""Scalar volumes: loading (catalog data sets, raw, NRRD, NumPy, Mitsuba ``.vol``, NIfTI, MetaImage, DICOM
+series), checks and resizing.
 
 Conventions used throughout volcone:
 
@@ -27,7 +28,9 @@ from .paths import data_dir as _default_data_dir
 #: dtype names accepted for headerless raw files.
 RAW_DTYPES = ("uint8", "uint16", "int16", "uint32", "int32", "float32", "float64")
 #: file name endings :func:`load_volume` understands (checked in this order).
-EXTENSIONS = (".raw.gz", ".raw", ".nrrd", ".nhdr", ".npy", ".vol")
+EXTENSIONS = (".raw.gz", ".raw", ".nrrd", ".nhdr", ".npy", ".vol", ".nii.gz", ".nii", ".mhd", ".mha")
+#: of these, the formats whose index axes are turned to RAS+ from the orientation in the file
+ORIENTED = (".nii.gz", ".nii", ".mhd", ".mha")
 
 _VOL_HEADER = struct.Struct("<3sBiiiii6f")  # 'VOL', version, encoding, xres, yres, zres, channels, bbox
 _VOL_VERSION = 3
@@ -147,7 +150,15 @@ def _extension(path: Path) -> str:
     for ext in EXTENSIONS:
         if lower.endswith(ext):
             return ext
-    raise ValueError(f"{path}: unknown volume file extension; accepted: {', '.join(EXTENSIONS)}")
+    raise ValueError(f"{path}: unknown volume file extension; accepted: {', '.join(EXTENSIONS)}, or a folder "
+                     "of one DICOM series")
+
+
+def is_volume_path(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names a volume :func:`load_volume` reads: a file with one of :data:`EXTENSIONS`, or
+    an existing folder (a DICOM series)."""
+    p = Path(path)
+    return p.is_dir() or any(p.name.lower().endswith(ext) for ext in EXTENSIONS)
 
 
 def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
@@ -160,6 +171,9 @@ def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
     - ``.nrrd`` / ``.nhdr`` (pynrrd): spacing from ``spacings`` or the norms of ``space directions``.
     - ``.npy``: a 3D array taken as (z, y, x), or 4D (z, y, x, 1).
     - ``.vol`` (Mitsuba grid, float32, one channel): spacing = bbox extent / dims.
+    - ``.nii`` / ``.nii.gz`` (NIfTI, nibabel), ``.mhd`` / ``.mha`` (MetaImage), or a folder holding one DICOM
+      series (pydicom, the optional extra ``volcone[dicom]``): spacing and orientation from the file, the
+      index axes turned to RAS+ (see :mod:`volcone.medical`).
 
     For the self-describing formats, ``dims`` and ``dtype`` are optional checks against the file, and
     ``spacing``, when given, overrides the file's. Every format must hold real numbers (integer, float or
@@ -167,11 +181,16 @@ def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
     values are raw units, e.g. Hounsfield, and are kept).
     """
     path = Path(path)
+    if spacing is not None:
+        spacing = _check_spacing(spacing, f"{path}: spacing")
+    if path.is_dir():
+        from .medical import read_dicom_series
+
+        data, file_spacing = read_dicom_series(path)
+        return _finish(path, path.name, data, file_spacing, dims, dtype, spacing)
     ext = _extension(path)
     if not path.is_file():
         raise FileNotFoundError(f"volume file not found: {path}")
-    if spacing is not None:
-        spacing = _check_spacing(spacing, f"{path}: spacing")
 
     if ext in (".raw", ".raw.gz"):
         data = _read_raw(path, dims, dtype, byte_order, gz=(ext == ".raw.gz"))
@@ -181,23 +200,37 @@ def load_volume(path: str | os.PathLike, dims=None, dtype=None, spacing=None,
             data, file_spacing = _read_nrrd(path)
         elif ext == ".npy":
             data, file_spacing = _read_npy(path), (1.0, 1.0, 1.0)
+        elif ext in (".nii", ".nii.gz"):
+            from .medical import read_nifti
+
+            data, file_spacing = read_nifti(path)
+        elif ext in (".mhd", ".mha"):
+            from .medical import read_metaimage
+
+            data, file_spacing = read_metaimage(path)
         else:
             data, file_spacing = _read_vol_scalar(path)
-        if dims is not None:
-            want = _check_dims(dims, f"{path}: dims")
-            got = tuple(int(n) for n in data.shape[::-1])
-            if want != got:
-                raise ValueError(f"{path}: the file holds a {got[0]}x{got[1]}x{got[2]} (x, y, z) volume, "
-                                 f"dims={want} was expected")
-        if dtype is not None and (not _is_dtype(dtype) or np.dtype(dtype) != data.dtype):
-            raise ValueError(f"{path}: the file's dtype is {data.dtype}, dtype={dtype!r} was expected")
+        return _finish(path, path.name[: -len(ext)], data, file_spacing, dims, dtype, spacing)
+    return _finish(path, path.name[: -len(ext)], data, file_spacing, None, None, spacing)
+
+
+def _finish(path: Path, name: str, data, file_spacing, dims, dtype, spacing) -> Volume:
+    """Check a self-describing file's volume against the caller's dims / dtype; refuse NaN and Inf."""
+    if dims is not None:
+        want = _check_dims(dims, f"{path}: dims")
+        got = tuple(int(n) for n in data.shape[::-1])
+        if want != got:
+            raise ValueError(f"{path}: the file holds a {got[0]}x{got[1]}x{got[2]} (x, y, z) volume, "
+                             f"dims={want} was expected")
+    if dtype is not None and (not _is_dtype(dtype) or np.dtype(dtype) != data.dtype):
+        raise ValueError(f"{path}: the file's dtype is {data.dtype}, dtype={dtype!r} was expected")
     if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)
             or data.dtype == np.bool_):
         raise ValueError(f"{path}: voxels of dtype {data.dtype} are not accepted; accepted: real scalars "
                          "(unsigned or signed integers, floats, bool)")
     check_finite(data, str(path), allow_negative=True)
     return Volume(data=data, spacing_xyz=spacing if spacing is not None else file_spacing,
-                  name=path.name[: -len(ext)], source=str(path))
+                  name=name, source=str(path))
 
 
 def _read_raw(path: Path, dims, dtype, byte_order: str, gz: bool) -> np.ndarray:
@@ -225,10 +258,12 @@ def _read_raw(path: Path, dims, dtype, byte_order: str, gz: bool) -> np.ndarray:
     if actual != expected:
         raise ValueError(f"{path}: size mismatch: dims {dims} x {dtype_name} need exactly {expected} bytes, "
                          f"the file has {actual} {unit}")
-    if not gz:
-        buf = path.read_bytes()
     z_y_x = dims[::-1]
-    return np.frombuffer(buf, dtype=file_dtype).reshape(z_y_x).astype(np.dtype(dtype_name), copy=True)
+    if gz:
+        return np.frombuffer(buf, dtype=file_dtype).reshape(z_y_x).astype(np.dtype(dtype_name), copy=True)
+    # mapped, not read: the pages are loaded as they are used, and a native-order file is never copied
+    mapped = np.memmap(path, dtype=file_dtype, mode="r", shape=z_y_x)
+    return mapped if file_dtype.isnative else mapped.astype(np.dtype(dtype_name))
 
 
 def _is_dtype(dtype) -> bool:

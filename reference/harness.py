@@ -1,0 +1,50 @@
+"""The cached volpath (max_depth=2) ground truth of a volcone config: its cache key and its render.
+
+This is the layer above :mod:`volcone` (volumes, configs, scenes): it builds the config's scene with the
+independent sampler and hands it to :func:`volcone.reference.groundtruth.render_reference`.
+"""
+from __future__ import annotations
+
+from volcone.config import DEFAULTS, Config
+
+_LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
+
+__all__ = ["reference_payload", "reference_for"]
+
+
+def reference_payload(cfg: Config, resolution) -> dict:
+    """Everything that changes volpath's image of a config (the cone parameters do not): the cache key's payload."""
+    d = cfg.to_dict()
+    d.pop("cone", None)
+    d.pop("reference", None)
+    d.pop("description", None)
+    d.pop("paper", None)
+    d["camera"]["resolution"] = list(resolution)
+    d["camera"].pop("sampler", None)  # references always use the independent sampler
+    for k in _LATER_TRANSFER_KEYS:  # keys added after references were cached: left out at their defaults,
+        if d["transfer"].get(k) == DEFAULTS["transfer"][k]:  # so the caches of existing configs stay valid
+            d["transfer"].pop(k, None)
+    return d
+
+
+def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None, target_rel_noise=None,
+                  max_time_s=None, progress=True, cache_root=None):
+    """The cached volpath (max_depth=2) reference of ``cfg`` (rendered or continued as needed).
+
+    ``resolution`` (W, H) defaults to the config's; the other limits default to its ``[reference]`` table.
+    Returns :class:`volcone.reference.groundtruth.Reference`.
+    """
+    from volcone.paths import cache_dir
+    from volcone.scene import load_scene
+
+    from .groundtruth import render_reference
+
+    res = tuple(resolution or cfg.camera["resolution"])
+    r = cfg.reference
+    return render_reference(
+        lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
+        reference_payload(cfg, res),
+        cache_root=cache_root or (cache_dir() / "reference"),
+        spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],
+        target_rel_noise=(target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)),
+        max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress)
