@@ -13,30 +13,11 @@ import mitsuba as mi
 import numpy as np
 
 from .cone_table import build_cone_table
+from .march import optical_depth
+from .medium import R2, TAU_OPAQUE, Box, opaque
 
 SPLIT_TILT = {3: 1.0 - 1.0 / 2.1547, 7: 1.0 - 1.0 / 3.01}  # sub-cone tilt / theta (METHOD 1.7)
 AZIMUTHS_DEG = {3: (30.0, 150.0, 270.0), 7: (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)}
-TAU_OPAQUE = 12.0  # a cone whose every sub-cone has gathered this optical depth (T < 1e-5) stops
-
-
-def opaque(v: float) -> mi.Float:
-    return dr.opaque(mi.Float, float(v))
-
-
-class Box:
-    """The medium's axis-aligned box, as opaque device scalars."""
-
-    def __init__(self, box_min, box_max):
-        self.min_xyz, self.max_xyz = tuple(map(float, box_min)), tuple(map(float, box_max))
-        self.lo = mi.Point3f(*(opaque(v) for v in self.min_xyz))
-        self.hi = mi.Point3f(*(opaque(v) for v in self.max_xyz))
-
-    def bbox(self) -> mi.BoundingBox3f:
-        return mi.BoundingBox3f(self.lo, self.hi)
-
-    def exit_distance(self, p, d):
-        _, _, t1 = self.bbox().ray_intersect(mi.Ray3f(p, d))
-        return dr.maximum(t1, 0.0)
 
 
 class DevicePyramid:
@@ -139,52 +120,18 @@ class DeviceTables:
         return self
 
 
-def extinction(medium, p, active):
-    """sigma_t of the medium at world points p (first channel: volcone's media are grey in extinction)."""
-    mei = dr.zeros(mi.MediumInteraction3f)
-    mei.p = p
-    return medium.get_scattering_coefficients(mei, active)[2][0]
-
-
 def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None):
     """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
 
-    Simpson steps of at most spec.near / spec.n_near (two lookups a step: the end value is carried into the
-    next step); with `kappa`, also of at most kappa / sigma_t, so that the thin dense layer around the apex
-    (where the light scattered) is resolved: along a ray the trilinear extinction is a cubic inside a voxel,
-    which the midpoint rule misses by a large fraction where a dense surface rises; with an occupancy grid
-    `occ`, empty blocks are leapt over (a thin shadow cone's near field is most of its length). The march
-    stops once the depth reaches TAU_OPAQUE, as the Gaussian samples do."""
-    h = opaque(spec.near / spec.n_near)
+    Simpson steps of at most spec.near / spec.n_near (:func:`.march.optical_depth`); with `kappa`, also of
+    at most kappa / sigma_t, so that the thin dense layer around the apex (where the light scattered) is
+    resolved; with an occupancy grid `occ`, empty blocks are leapt over (a thin shadow cone's near field is
+    most of its length). The march stops once the depth reaches TAU_OPAQUE, as the Gaussian samples do."""
     end = dr.minimum(max_dist, opaque(spec.near))
-    h_min = 1e-3 * h
-
-    def sig(s):
-        return extinction(medium, p + s * axis, active)
-
-    def cond(s, tau, s_a):
-        return active & (s < end) & (tau < TAU_OPAQUE)  # nothing gets through beyond: stop
-
-    ray = mi.Ray3f(p, axis)
-
-    def body(s, tau, s_a):
-        if occ is not None:
-            empty, s_exit = occ.empty_exit(ray, s, active)
-            leap = empty & (s_exit > s)
-            s = dr.select(empty, dr.minimum(s_exit, end), s)
-            s_a = dr.select(leap, sig(s), s_a)
-        seg = dr.maximum(dr.minimum(h, end - s), 0.0)
-        if kappa is not None:
-            seg = dr.maximum(dr.minimum(seg, kappa / dr.maximum(s_a, 1e-30)), dr.minimum(h_min, end - s))
-        s_m, s_b = sig(s + 0.5 * seg), sig(s + seg)
-        return s + seg, tau + seg * (s_a + 4 * s_m + s_b) / 6, s_b
-
-    state = (mi.Float(0.0), mi.Float(0.0), sig(mi.Float(0.0)))
-    _, tau, _ = dr.while_loop(state, cond, body, labels=("s", "tau", "s_a"), label="near_field")
+    _, tau, _, _ = optical_depth(medium, mi.Ray3f(p, axis), mi.Float(0.0), end, active,
+                                 step=opaque(spec.near / spec.n_near), tau_max=TAU_OPAQUE, kappa=kappa,
+                                 probe_mid=False, occ=occ)
     return tau
-
-
-R2 = (0.7548776662466927, 0.5698402909980532)  # the R2 low-discrepancy sequence's step
 
 
 def _frac(x):

@@ -6,13 +6,12 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from .common import (Params, env_radiance, exit_distance, phase_value, primary_march, read_march_params,
-                     read_scene)
+from .base import VolconeIntegrator
+from .lighting import phase_value
+from .march import primary_radiance, read_march_params
 
-_PLUGIN = "cone_mc"
 
-
-class ConeMCIntegrator(mi.SamplingIntegrator):
+class ConeMCIntegrator(VolconeIntegrator):
     r"""
     .. _integrator-cone_mc:
 
@@ -88,26 +87,23 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
     (``sphere_cones`` x ``rays`` for the sphere part).
     """
 
+    plugin = "cone_mc"
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        p = Params(props, _PLUGIN)
+        p = self.params
         self.rays = p.int("rays", 16, lo=1, hi=4096)
         self.ray_step = p.float("ray_step", 0.5, lo=1e-3, hi=64.0)
         self.ray_termination = p.float("ray_termination", 1e-3, lo=0.0, hi=1.0)
         read_march_params(self, p, shade_at="sampled")
-        self._cache_key, self._setup = None, None
 
     def to_string(self):
         return (f"ConeMCIntegrator[rays={self.rays}, ray_step={self.ray_step}, step_size={self.step_size}, "
                 f"shade_at={self.shade_at}]")
 
     def _prepare(self, scene):
-        key, build = read_scene(scene, _PLUGIN, step_size=self.step_size,
-                                occlusion_distance=self.occlusion_distance, shadow_distance=self.shadow_distance,
-                                sphere_cones=self.sphere_cones)
-        if key != self._cache_key:
-            self._setup, self._cache_key = build(), key
-        return self._setup
+        return self.scene_lighting(scene, occlusion_distance=self.occlusion_distance,
+                                   shadow_distance=self.shadow_distance, sphere_cones=self.sphere_cones)
 
     # ------------------------------------------------------------ kernel pieces
 
@@ -159,8 +155,8 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
             def ao_ray(k, sampler):
                 disk = mi.warp.square_to_uniform_disk_concentric(sampler.next_2d(active)) * sin_a
                 d = frame.to_world(mi.Vector3f(disk.x, disk.y, dr.safe_sqrt(1 - dr.squared_norm(disk))))
-                T = self._transmittance(b, sampler, p, d, dr.minimum(exit_distance(b, p, d), b.L_ao), active)
-                return (cone_w / N) * env_radiance(b, d, active) * T
+                T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_ao), active)
+                return (cone_w / N) * b.env_radiance(d, active) * T
 
             S += self._rays(N, active, sampler, ao_ray)
         if b.env is not None and b.sph_w is not None and b.L_ao > 0:
@@ -177,12 +173,12 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
                 r = dr.safe_sqrt(1 - z * z)
                 sp, cp = dr.sincos(2 * math.pi * u.y)
                 d = frame.to_world(mi.Vector3f(r * cp, r * sp, z))
-                pv = phase_value(b, p, wi, d, active)
+                pv = phase_value(b.medium, p, wi, d, active)
                 if cone_w > 0:
                     pv = dr.maximum(pv - dr.select(z > cos_a, z * lobe_norm, 0.0), 0.0)
                 lit = active & (dr.max(pv) > 0)
-                T = self._transmittance(b, sampler, p, d, dr.minimum(exit_distance(b, p, d), b.L_ao), lit)
-                return dr.select(lit, (4 * math.pi / n_tot) * pv * env_radiance(b, d, lit) * T, 0.0)
+                T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_ao), lit)
+                return dr.select(lit, (4 * math.pi / n_tot) * pv * b.env_radiance(d, lit) * T, 0.0)
 
             S += self._rays(n_tot, active, sampler, sphere_ray)
         if b.L_sh > 0:
@@ -200,9 +196,9 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
                         d = axis
                     else:
                         d = sun_frame.to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active), cos_s))
-                    pv = phase_value(b, p, wi, d, active)
+                    pv = phase_value(b.medium, p, wi, d, active)
                     lit = active & (dr.max(pv) > 0)
-                    T = self._transmittance(b, sampler, p, d, dr.minimum(exit_distance(b, p, d), b.L_sh), lit)
+                    T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_sh), lit)
                     return dr.select(lit, (1.0 / n) * power * pv * T, 0.0)
 
                 S += self._rays(n, active, sampler, sun_ray)
@@ -212,16 +208,10 @@ class ConeMCIntegrator(mi.SamplingIntegrator):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         b = self._prepare(scene)
-        L = primary_march(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit, smp),
-                          termination=self.termination, hide_emitters=self.hide_emitters, shade_at=self.shade_at,
-                          max_step_depth=self.max_step_depth)
+        L = primary_radiance(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit, smp),
+                             step=self.step_size * b.voxel, termination=self.termination, shade_at=self.shade_at,
+                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters)
         return L, mi.Bool(True), []
-
-    def aov_names(self):
-        return []
-
-    def traverse(self, callback):
-        pass
 
 
 __all__ = ["ConeMCIntegrator"]

@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_kernels import Box
+from .medium import Box
 
 
 def cache_dims(box: Box, resolution: int) -> tuple[int, int, int]:

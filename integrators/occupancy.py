@@ -6,7 +6,7 @@ import mitsuba as mi
 import numpy as np
 from scipy import ndimage
 
-from .cone_kernels import Box, opaque
+from .medium import Box, opaque
 
 
 def block_max(sigma_t: np.ndarray, block: int) -> np.ndarray:

@@ -7,7 +7,7 @@ with a sequence of axis-aligned cuboids along the light's dominant axis. Both ex
 optical depth once: exp(-sum), not a mean of transmittances.
 
 The scene reading, the primary march and the compositing are those of ``gaussian_cone`` with
-``shading="steps"``, shared through :mod:`.common`; only the transmittance toward the lights differs.
+``shading="steps"``, shared through :mod:`.march` and :mod:`.lighting`; only the transmittance toward the lights differs.
 """
 from __future__ import annotations
 
@@ -17,7 +17,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .common import SHADE_AT, Params, env_radiance, exit_distance, phase_value, primary_march, read_scene
+from .base import VolconeIntegrator, content_key
+from .march import SHADE_AT, primary_radiance
+from .medium import TAU_OPAQUE
 from .scene_lighting import UnsupportedSceneError
 
 _PLUGIN = "sat"
@@ -27,7 +29,6 @@ _PLUGIN = "sat"
 #: homogeneous medium: sum_i mean_i * c * dr = the direction-averaged optical depth out to the last shell.
 CUBE_MEAN_CHORD = 1.2213748039031693
 
-TAU_OPAQUE = 30.0  # a shadow march that has gathered this optical depth (T < 1e-13) stops
 
 
 # ---------------------------------------------------------------- the table (host)
@@ -130,7 +131,7 @@ def cuboid_geometry(to_light, half_angle_deg: float) -> dict:
     return out
 
 
-class SATIntegrator(mi.SamplingIntegrator):
+class SATIntegrator(VolconeIntegrator):
     r"""
     .. _integrator-sat:
 
@@ -170,7 +171,7 @@ class SATIntegrator(mi.SamplingIntegrator):
        - The primary march stops once the transmittance from the eye falls below this. (Default: 0.01)
      * - shade_at
        - |string|
-       - Where a primary step is lit (:data:`.common.SHADE_AT`): ``centre`` (as ``gaussian_cone``'s
+       - Where a primary step is lit (:data:`.march.SHADE_AT`): ``centre`` (as ``gaussian_cone``'s
          paper/improved presets), ``expected`` or ``sampled``. (Default: ``centre``)
      * - sphere_cones
        - |int|
@@ -218,13 +219,15 @@ class SATIntegrator(mi.SamplingIntegrator):
     Cost: 64 float64 gathers per box (8 corners x 8 trilinear taps): ``shells`` boxes per AO evaluation,
     one per cuboid per sun.
 
-    Scenes, primary march and refusals are ``gaussian_cone``'s (:func:`.common.read_scene`,
-    :func:`.common.primary_march`); lights must have half-angles below 45 degrees.
+    Scenes, primary march and refusals are ``gaussian_cone``'s (:meth:`.base.VolconeIntegrator.scene_lighting`,
+    :func:`.march.primary_radiance`); lights must have half-angles below 45 degrees.
     """
+
+    plugin = _PLUGIN
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        p = Params(props, _PLUGIN)
+        p = self.params
         self.shells = p.int("shells", 15, lo=1, hi=256)
         self.shell_step = p.float("shell_step", 1.0, lo=0.0, hi=1e3, lo_open=True)
         self.ao_weighting = p.choice("ao_weighting", "reimpl", ("reimpl", "chord"))
@@ -236,7 +239,6 @@ class SATIntegrator(mi.SamplingIntegrator):
         self.shade_at = p.choice("shade_at", "centre", SHADE_AT)
         self.sphere_cones = p.int("sphere_cones", 8, lo=1, hi=64)
         self.hide_emitters = p.bool("hide_emitters", False)
-        self._cache_key, self._setup = None, None
 
     def to_string(self):
         return (f"SATIntegrator[shells={self.shells}, shell_step={self.shell_step}, ao_weighting={self.ao_weighting}, "
@@ -245,25 +247,17 @@ class SATIntegrator(mi.SamplingIntegrator):
     # ------------------------------------------------------------ precomputation (host, cached)
 
     def _prepare(self, scene):
-        key, build = read_scene(scene, _PLUGIN, step_size=self.step_size, occlusion_distance=-1.0,
-                                shadow_distance=self.shadow_distance, sphere_cones=self.sphere_cones)
-        if key == self._cache_key:
-            return self._setup
-        b = build()
-        for s in b.suns:
+        """The scene's lighting, with the summed-area table of its medium and one cuboid set per sun."""
+        lt = self.scene_lighting(scene, occlusion_distance=-1.0, shadow_distance=self.shadow_distance,
+                                 sphere_cones=self.sphere_cones)
+        for s in lt.suns:
             if s.half_angle_deg >= 45.0:
                 raise UnsupportedSceneError(f"{_PLUGIN}: light {s.name!r} has half-angle {s.half_angle_deg} deg; "
                                             "the cuboid construction accepts half-angles below 45 deg")
-        b.sat = DeviceSAT(b.grid)
-        b.cuboids = [cuboid_geometry(s.to_light, s.half_angle_deg) for s in b.suns]
-        # the environment's radiance weighted by the whole phase function (the occlusion is one value)
-        b.amb_dirs = []
-        if b.lobes is not None:
-            if b.lobes.cone_weight > 0:
-                b.amb_dirs.append((None, b.lobes.cone_weight))  # the cone lobe's axis: wi
-            b.amb_dirs += [(d, w) for d, w in zip(b.lobes.sphere_dirs, b.lobes.sphere_weights) if w > 0]
-        self._setup, self._cache_key = b, key
-        return b
+        g = lt.grid
+        lt.sat = self.cached("sat", content_key(g.sigma_t, g.box_min, g.box_max), lambda: DeviceSAT(g))
+        lt.cuboids = [cuboid_geometry(s.to_light, s.half_angle_deg) for s in lt.suns]
+        return lt
 
     # ------------------------------------------------------------ lighting (traced into the kernel)
 
@@ -330,38 +324,27 @@ class SATIntegrator(mi.SamplingIntegrator):
         return tau
 
     def _inscattered(self, b, p, wi, active):
-        """Radiance scattered toward wi at p per unit albedo: ambient x SAT occlusion + suns x cuboid shadows."""
-        S = mi.Color3f(0.0)
-        if b.amb_dirs:
-            frame = mi.Frame3f(wi)
-            L_amb = mi.Color3f(0.0)
-            for d, w in b.amb_dirs:
-                dw = wi if d is None else frame.to_world(mi.Vector3f(*d))
-                L_amb += w * env_radiance(b, dw, active)
-            S += L_amb * dr.exp(-self._ao_optical_depth(b, p, active))
-        if b.L_sh > 0:
-            for s, g in zip(b.suns, b.cuboids):
-                d = mi.Vector3f(*s.to_light)
-                pv = phase_value(b, p, wi, d, active)
-                lit = active & (dr.max(pv) > 0)  # no cuboids where the phase function is zero toward the light
-                dist = dr.minimum(exit_distance(b, p, d), b.L_sh)
-                T = dr.exp(-self._shadow_optical_depth(b, g, p, dist, lit))
-                S += dr.select(lit, mi.Color3f(s.power) * pv * T, 0.0)
-        return S
+        """Radiance scattered toward wi at p per unit albedo: ambient x SAT occlusion + suns x cuboid shadows.
+
+        One occlusion value for the whole ambient term (the shells about p have no direction): every
+        ambient cone gets the same transmittance."""
+        T_ao = dr.exp(-self._ao_optical_depth(b, p, active)) if b.env is not None else None
+
+        def cone_T(kind, p, axis, half_angle_deg, max_dist, active):
+            if kind in ("ao", "sphere"):
+                return T_ao
+            return dr.exp(-self._shadow_optical_depth(b, b.cuboids[int(kind[3:])], p, max_dist, active))
+
+        return b.inscattered(p, wi, active, cone_T)
 
     # ------------------------------------------------------------ render
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         b = self._prepare(scene)
-        L = primary_march(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit),
-                          termination=self.termination, hide_emitters=self.hide_emitters, shade_at=self.shade_at)
+        L = primary_radiance(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit),
+                             step=self.step_size * b.voxel, termination=self.termination, shade_at=self.shade_at,
+                             hide_emitters=self.hide_emitters)
         return L, mi.Bool(True), []
-
-    def aov_names(self):
-        return []
-
-    def traverse(self, callback):
-        pass
 
 
 __all__ = ["SATIntegrator", "CUBE_MEAN_CHORD", "TAU_OPAQUE", "build_sat", "box_integral_numpy", "cuboid_geometry",

@@ -78,35 +78,35 @@ def _plugin_name(obj) -> str:
             "DirectionalEmitter": "directional", "ConeLight": "cone_light"}.get(n, n)
 
 
-def find_medium(scene):
+def find_medium(scene, plugin: str = "volcone"):
     """The one shape with an interior medium: (shape, medium). Refuses zero or several."""
     found = [(s, s.interior_medium()) for s in scene.shapes() if s.interior_medium() is not None]
     if not found:
-        raise UnsupportedSceneError("gaussian_cone: the scene has no shape with an interior medium; "
+        raise UnsupportedSceneError(f"{plugin}: the scene has no shape with an interior medium; "
                                     "put the volume as the `interior` medium of a `cube` with a `null` BSDF")
     if len(found) > 1:
         ids = ", ".join(s.id() or s.class_name() for s, _ in found)
-        raise UnsupportedSceneError(f"gaussian_cone: the scene has {len(found)} shapes with media ({ids}); "
+        raise UnsupportedSceneError(f"{plugin}: the scene has {len(found)} shapes with media ({ids}); "
                                     "exactly one is supported")
     shape, medium = found[0]
     if shape.class_name() not in ("Cube",):
-        raise UnsupportedSceneError(f"gaussian_cone: the medium's shape {shape.id()!r} is a {shape.class_name()}; "
+        raise UnsupportedSceneError(f"{plugin}: the medium's shape {shape.id()!r} is a {shape.class_name()}; "
                                     "only a `cube` (the medium's box) is supported")
     if shape.bsdf() is not None and shape.bsdf().class_name() not in ("NullBSDF", "Null"):
-        raise UnsupportedSceneError(f"gaussian_cone: the medium's shape {shape.id()!r} has BSDF "
+        raise UnsupportedSceneError(f"{plugin}: the medium's shape {shape.id()!r} has BSDF "
                                     f"{shape.bsdf().class_name()}; only `null` is supported")
     return shape, medium
 
 
-def medium_grid(scene) -> MediumGrid:
+def medium_grid(scene, plugin: str = "volcone") -> MediumGrid:
     """Extract the extinction grid (times `scale`) and the box of the scene's medium."""
     import mitsuba as mi
 
-    shape, medium = find_medium(scene)
+    shape, medium = find_medium(scene, plugin)
     if medium.has_spectral_extinction():
         params = mi.traverse(medium)
         if "sigma_t.data" in params and params["sigma_t.data"].shape[-1] != 1:
-            raise UnsupportedSceneError("gaussian_cone: the medium's sigma_t has several channels "
+            raise UnsupportedSceneError(f"{plugin}: the medium's sigma_t has several channels "
                                         "(spectral extinction); only a 1-channel extinction grid is supported")
     params = mi.traverse(medium)
     scale = float(params["scale"]) if "scale" in params else 1.0
@@ -121,21 +121,21 @@ def medium_grid(scene) -> MediumGrid:
         n = np.clip(np.round(ext / ext.max() * 16), 2, 16).astype(int)
         data = np.full((n[2], n[1], n[0]), v, np.float32)
     else:
-        raise UnsupportedSceneError(f"gaussian_cone: medium {medium.class_name()} has no `sigma_t` grid or "
+        raise UnsupportedSceneError(f"{plugin}: medium {medium.class_name()} has no `sigma_t` grid or "
                                     "constant; supported media: heterogeneous (gridvolume), homogeneous")
     if data.size and float(data.max()) > 1e35:
         bad = np.unravel_index(int(np.argmax(data)), data.shape)
-        raise UnsupportedSceneError(f"gaussian_cone: the medium's sigma_t reaches {float(data.max()):.3g} at voxel "
+        raise UnsupportedSceneError(f"{plugin}: the medium's sigma_t reaches {float(data.max()):.3g} at voxel "
                                     f"(x, y, z) = {tuple(int(i) for i in bad[::-1])}; accepted: up to 1e35 per "
                                     "world unit (float32 cannot divide such values)")
     if not np.all(np.isfinite(data)) or data.min() < 0:
         bad = np.argwhere(~np.isfinite(data) | (data < 0))[0]
-        raise UnsupportedSceneError(f"gaussian_cone: the medium's sigma_t has a non-finite or negative value "
+        raise UnsupportedSceneError(f"{plugin}: the medium's sigma_t has a non-finite or negative value "
                                     f"{data[tuple(bad)]} at voxel (x, y, z) = {tuple(int(i) for i in bad[::-1])}")
     return MediumGrid(sigma_t=data, box_min=bmin, box_max=bmax, medium=medium, shape_id=shape.id())
 
 
-def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1) -> None:
+def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1, plugin: str = "volcone") -> None:
     """The grid must map onto the shape's box; probe the medium's own lookups at voxel centres."""
     import drjit as dr
     import mitsuba as mi
@@ -158,7 +158,7 @@ def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1) -> 
     tol = 0.05 * max(1e-6, float(data.max()))
     if np.max(np.abs(got - want)) > tol:
         raise UnsupportedSceneError(
-            "gaussian_cone: the medium's sigma_t grid does not map onto its shape's bounding box "
+            f"{plugin}: the medium's sigma_t grid does not map onto its shape's bounding box "
             f"{grid.box_min}..{grid.box_max} (probe mismatch {np.max(np.abs(got - want)):.3g}); give the "
             "gridvolume a `to_world` that maps the unit cube onto the shape's box")
 
@@ -166,7 +166,7 @@ def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1) -> 
 # ---------------------------------------------------------------- phase functions
 
 
-def _phase_profile(phase, n: int = 2048):
+def _phase_profile(phase, n: int = 2048, plugin: str = "volcone"):
     """p(theta) of a rotationally symmetric phase function about wi, theta in [0, pi] (midpoints)."""
     import drjit as dr
     import mitsuba as mi
@@ -183,7 +183,7 @@ def _phase_profile(phase, n: int = 2048):
         v = v[0] if v.ndim == 2 else v
         vals.append(np.broadcast_to(v, theta.shape).astype(float))  # isotropic returns one literal value
     if np.max(np.abs(vals[0] - vals[1])) > 1e-4 * max(1e-6, np.max(vals[0])):
-        raise UnsupportedSceneError(f"gaussian_cone: phase function {phase.class_name()} is not rotationally "
+        raise UnsupportedSceneError(f"{plugin}: phase function {phase.class_name()} is not rotationally "
                                     "symmetric about the incident direction; supported: cone_phase, isotropic, "
                                     "hg, rayleigh and blendphase of these")
     return theta, vals[0]
@@ -206,13 +206,13 @@ def fibonacci_directions(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
 
 
-def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18) -> AmbientLobes:
+def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18, plugin: str = "volcone") -> AmbientLobes:
     """Decompose the medium's phase function into the paper's AO cone and a sphere covering."""
     phase = medium.phase_function()
-    theta, p = _phase_profile(phase)
+    theta, p = _phase_profile(phase, plugin=plugin)
     cones = cone_lobes_in(medium)
     if len(cones) > 1:
-        raise UnsupportedSceneError(f"gaussian_cone: the phase function holds {len(cones)} cone_phase lobes; "
+        raise UnsupportedSceneError(f"{plugin}: the phase function holds {len(cones)} cone_phase lobes; "
                                     "at most one is supported")
     lobes = AmbientLobes()
     resid = p.copy()
@@ -268,7 +268,7 @@ def _rgb(params, key, default=1.0):
     return tuple(float(x) for x in (v if v.size == 3 else np.repeat(v[:1], 3)))
 
 
-def scene_lights(scene):
+def scene_lights(scene, plugin: str = "volcone"):
     """(environment emitter or None, [Sun, ...]). Unsupported emitters are refused by name."""
     import mitsuba as mi
 
@@ -295,6 +295,6 @@ def scene_lights(scene):
             suns.append(Sun(to_light=tuple(float(x) for x in -d), half_angle_deg=float(e.half_angle_deg),
                             power=tuple(float(x) * factor for x in irr), name=e.id() or "cone_light"))
         else:
-            raise UnsupportedSceneError(f"gaussian_cone: emitter plugin {kind!r} ({e.id()}) is not supported; "
+            raise UnsupportedSceneError(f"{plugin}: emitter plugin {kind!r} ({e.id()}) is not supported; "
                                         f"supported: {', '.join(SUPPORTED_EMITTERS)}")
     return env, suns

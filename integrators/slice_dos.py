@@ -16,11 +16,12 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .common import Params, env_radiance, read_scene
+from .base import VolconeIntegrator
+from .medium import R2 as _R2
+from .medium import one_minus_exp
 from .scene_lighting import UnsupportedSceneError
 
 _PLUGIN = "slice_dos"
-_R2 = (0.7548776662466927, 0.5698402909980532)  # the R2 low-discrepancy sequence (plastic number)
 
 
 def disk_taps(n: int) -> np.ndarray:
@@ -84,7 +85,7 @@ def disk_blur(buf, x, y, frame_base, w: int, h: int, rx, ry, taps: np.ndarray):
     return acc * (1.0 / len(taps))
 
 
-class SliceDOSIntegrator(mi.SamplingIntegrator):
+class SliceDOSIntegrator(VolconeIntegrator):
     r"""
     .. _integrator-slice_dos:
 
@@ -139,23 +140,18 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
     (4 gathers each) of the previous buffer; independent of the medium's content.
     """
 
+    plugin = _PLUGIN
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        p = Params(props, _PLUGIN)
+        p = self.params
         self.slice_spacing = p.float("slice_spacing", 0.5, lo=1e-3, hi=64.0)
         self.taps = p.int("taps", 4, lo=2, hi=8)
         self.hide_emitters = p.bool("hide_emitters", False)
         self._tap_xy = disk_taps(self.taps)
-        self._cache_key, self._setup = None, None
 
     def to_string(self):
         return f"SliceDOSIntegrator[slice_spacing={self.slice_spacing}, taps={self.taps}]"
-
-    def aov_names(self):
-        return []
-
-    def traverse(self, callback):
-        pass
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         raise NotImplementedError("slice_dos: the occlusion buffer couples neighbouring pixels, so the image is "
@@ -165,11 +161,7 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
     # ------------------------------------------------------------ scene
 
     def _prepare(self, scene):
-        key, build = read_scene(scene, _PLUGIN, step_size=self.slice_spacing, occlusion_distance=-1.0,
-                                shadow_distance=-1.0, sphere_cones=8)
-        if key == self._cache_key:
-            return self._setup
-        b = build()
+        b = self.scene_lighting(scene, occlusion_distance=-1.0, shadow_distance=-1.0, sphere_cones=8)
         if b.suns:
             names = ", ".join(f"{s.name!r}" for s in b.suns)
             raise UnsupportedSceneError(
@@ -182,7 +174,6 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
                 raise UnsupportedSceneError(
                     f"{_PLUGIN}: the medium's phase function has mass {rest:.3g} outside a cone_phase lobe (cone "
                     f"weight {b.lobes.cone_weight:.3g}); only a pure `cone_phase` phase function is supported")
-        self._setup, self._cache_key = b, key
         return b
 
     @staticmethod
@@ -244,7 +235,7 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
                                  grid.box_min[2] if i & 4 else grid.box_max[2]] for i in range(8)])
             z_box = (corners - np.asarray(c)) @ np.asarray(f)
             z_min, z_max = float(z_box.min()), float(z_box.max())
-            D = b.step  # slice_spacing voxels
+            D = self.slice_spacing * b.voxel
             n_slices = max(1, int(math.ceil((z_max - z_min) / D)) + 1)
             fp = self._footprint(sensor, w, h, c, f)
             tan_t = math.tan(math.radians(lobes.cone_half_angle_deg)) if lobes is not None else 0.0
@@ -253,7 +244,7 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
             wi = -ray.d
             L_amb = mi.Color3f(0.0)
             if env is not None:  # the cone lobe's light arrives along its axis, from the eye's side
-                L_amb = float(lobes.cone_weight) * env_radiance(b, wi, mi.Bool(True))
+                L_amb = float(lobes.cone_weight) * b.env_radiance(wi, mi.Bool(True))
             seg = D * inv_df
             r_world = seg * tan_t
             dr.eval(L_amb, seg, r_world)
@@ -275,7 +266,7 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
                 albedo = dr.select(inside & (st > 0), sigma_s / dr.maximum(st, 1e-30), 0.0)
                 x_tau = st * seg
                 a = dr.exp(-x_tau)
-                one_minus_a = dr.select(x_tau > 1e-4, 1 - a, x_tau * (1 - 0.5 * x_tau))
+                one_minus_a = one_minus_exp(x_tau)
                 L = L + T * one_minus_a * albedo * L_amb * O
                 T = T * a
                 # the disk's radius in pixels on this plane: world radius / pixel footprint at depth z
@@ -285,7 +276,7 @@ class SliceDOSIntegrator(mi.SamplingIntegrator):
                 dr.eval(O, T, L)
 
             if env is not None and not self.hide_emitters:
-                L = L + T * env_radiance(b, ray.d, mi.Bool(True))
+                L = L + T * b.env_radiance(ray.d, mi.Bool(True))
             L = L * weight
             return self._develop(film, x, y, jx, jy, L)
 

@@ -7,7 +7,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .common import Params, inscattered_by_cones, primary_march, read_march_params, read_scene
+from .base import VolconeIntegrator, content_key
+from .march import primary_radiance, read_march_params
 
 _PLUGIN = "voxel_cone"
 MIPMAP_MODES = ("opacity", "extinction")
@@ -41,7 +42,7 @@ def build_mipmap(values: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
-class VoxelConeIntegrator(mi.SamplingIntegrator):
+class VoxelConeIntegrator(VolconeIntegrator):
     r"""
     .. _integrator-voxel_cone:
 
@@ -133,9 +134,11 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
       edge blurred into coarse levels, no cone splitting; cost independent of the cone length's detail.
     """
 
+    plugin = _PLUGIN
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        p = Params(props, _PLUGIN)
+        p = self.params
         self.mipmap = p.choice("mipmap", "opacity", MIPMAP_MODES)
         self.step_factor = p.float("step_factor", 1.0, lo=1e-2, hi=16.0)
         self.min_step = p.float("min_step", 1.0, lo=1e-2, hi=64.0)
@@ -145,7 +148,6 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
         self.cone_termination = p.float("cone_termination", 0.01, lo=0.0, hi=1.0)
         self.initial_step = p.float("initial_step", 0.0, lo=0.0, hi=1e4)
         read_march_params(self, p, shade_at="expected", sphere_cones_min=2)
-        self._cache_key, self._setup = None, None
 
     def to_string(self):
         return (f"VoxelConeIntegrator[mipmap={self.mipmap}, step_factor={self.step_factor}, "
@@ -154,43 +156,48 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
     # ------------------------------------------------------------ precomputation
 
     def _prepare(self, scene):
-        key, build = read_scene(scene, _PLUGIN, step_size=self.step_size,
-                                occlusion_distance=self.occlusion_distance, shadow_distance=self.shadow_distance,
-                                sphere_cones=self.sphere_cones, extra=(self.mipmap, self.mip_resolution))
-        if key == self._cache_key:
-            return self._setup
-        b = build()
-        world = np.subtract(b.box_max, b.box_min)
-        base = float(world.max()) / self.mip_resolution if self.mip_resolution else b.voxel
+        """The scene's lighting, with the mip chain of its medium (cached on the grid's content)."""
+        lt = self.scene_lighting(scene, occlusion_distance=self.occlusion_distance,
+                                 shadow_distance=self.shadow_distance, sphere_cones=self.sphere_cones)
+        g = lt.grid
+        lt.mip = self.cached("mipmap", content_key(g.sigma_t, g.box_min, g.box_max, self.mipmap, self.mip_resolution),
+                             lambda: self._build_mip(lt))
+        return lt
+
+    def _build_mip(self, lt):
+        world = np.subtract(lt.grid.box_max, lt.grid.box_min)
+        base = float(world.max()) / self.mip_resolution if self.mip_resolution else lt.voxel
         dims, vox = voxel_grid(world, base)
-        sigma0 = self._voxelize(b, dims, vox)
+        sigma0 = self._voxelize(lt, dims, vox)
         v0 = float(np.prod(vox) ** (1.0 / 3.0))  # nominal level-0 voxel (near-cubic)
         if self.mipmap == "opacity":
             sigma0 = -np.expm1(-sigma0.astype(np.float64) * v0)
         levels = build_mipmap(sigma0)
-        b.v0, b.n_levels = v0, len(levels)
-        b.mip = mi.Float(np.concatenate([lv.ravel() for lv in levels]).astype(np.float32))
+        m = _Mip()
+        m.box_min = lt.grid.box_min
+        m.v0, m.n_levels = v0, len(levels)
+        m.mip = mi.Float(np.concatenate([lv.ravel() for lv in levels]).astype(np.float32))
         sizes = np.array([lv.size for lv in levels], np.int64)
-        b.lvl_off = mi.UInt32(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.uint32))
+        m.lvl_off = mi.UInt32(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.uint32))
         shapes = np.array([lv.shape[::-1] for lv in levels], np.int64)  # (x, y, z) per level
-        b.lvl_n = [mi.Int32(shapes[:, k].astype(np.int32)) for k in range(3)]
+        m.lvl_n = [mi.Int32(shapes[:, k].astype(np.int32)) for k in range(3)]
         scale = 2.0 ** np.arange(len(levels))
-        b.lvl_inv_vox = [mi.Float((1.0 / (vox[k] * scale)).astype(np.float32)) for k in range(3)]
-        for v in [b.mip, b.lvl_off] + b.lvl_n + b.lvl_inv_vox:
+        m.lvl_inv_vox = [mi.Float((1.0 / (vox[k] * scale)).astype(np.float32)) for k in range(3)]
+        for v in [m.mip, m.lvl_off] + m.lvl_n + m.lvl_inv_vox:
             dr.make_opaque(v)
-        b.mip_levels = levels
-        self._cache_key, self._setup = key, b
-        return b
+        m.mip_levels = levels
+        return m
 
     @staticmethod
     def _voxelize(b, dims, vox) -> np.ndarray:
         """Mean extinction of the medium in each level-0 voxel, (z, y, x) float64, from its own lookups."""
         grid = b.grid
+        box_min = grid.box_min
         if tuple(int(n) for n in dims) == grid.dims_xyz:
             return grid.sigma_t.astype(np.float64)  # the voxel centres are the grid's own samples
         sub = np.maximum(1, np.ceil(np.asarray(vox) / np.asarray(grid.spacing_xyz) - 1e-6)).astype(np.int64)
         fine = dims * sub
-        axes = [b.box_min[k] + (np.arange(fine[k]) + 0.5) * (vox[k] / sub[k]) for k in range(3)]
+        axes = [box_min[k] + (np.arange(fine[k]) + 0.5) * (vox[k] / sub[k]) for k in range(3)]
         out = np.empty((fine[2], fine[1], fine[0]), np.float64)
         per_z = max(1, _CHUNK // int(fine[0] * fine[1]))
         yy, xx = np.meshgrid(axes[1], axes[0], indexing="ij")
@@ -209,12 +216,13 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
     # ------------------------------------------------------------ kernel pieces
 
     @staticmethod
-    def _fetch(b, level, p):
+    def _fetch(lt, level, p):
         """Trilinear lookup of mip level ``level`` (UInt32) at world point p, clamp-to-edge.
 
         The cones stop at the box edge, so clamping only affects the outer half texel of level 0 (which
         then reads the medium's own edge value, as its gridvolume does); the zero padding of coarse levels
         is inside their texels (their share of empty space), not added by the lookup."""
+        b = lt.mip
         off = dr.gather(mi.UInt32, b.lvl_off, level)
         n = [dr.gather(mi.Int32, b.lvl_n[k], level) for k in range(3)]
         idx = []
@@ -236,7 +244,7 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
     def _cone_T(self, b, p, axis, half_angle_deg, max_dist, active):
         """Front-to-back transparency of one cone along its axis (see the class docstring)."""
         grow = 2.0 * math.tan(math.radians(half_angle_deg))  # diameter per unit distance
-        v0, top = b.v0, float(b.n_levels - 1)
+        v0, top = b.mip.v0, float(b.mip.n_levels - 1)
         min_step = self.min_step * v0
         sf = self.step_factor
         tau_max = -math.log(max(self.cone_termination, 1e-30))
@@ -270,18 +278,16 @@ class VoxelConeIntegrator(mi.SamplingIntegrator):
         b = self._prepare(scene)
 
         def inscattered(p, wi, lit, _sampler):
-            return inscattered_by_cones(b, p, wi, lit, lambda *a: self._cone_T(b, *a))
+            return b.inscattered(p, wi, lit, lambda _kind, *a: self._cone_T(b, *a))
 
-        L = primary_march(b, sampler, ray, active, inscattered, termination=self.termination,
-                          hide_emitters=self.hide_emitters, shade_at=self.shade_at,
-                          max_step_depth=self.max_step_depth)
+        L = primary_radiance(b, sampler, ray, active, inscattered, step=self.step_size * b.voxel,
+                             termination=self.termination, shade_at=self.shade_at,
+                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters)
         return L, mi.Bool(True), []
 
-    def aov_names(self):
-        return []
 
-    def traverse(self, callback):
-        pass
+class _Mip:
+    """The mip chain on the device: flat levels, per-level offsets, sizes and inverse voxel sizes."""
 
 
 __all__ = ["VoxelConeIntegrator", "build_mipmap", "voxel_grid", "MIPMAP_MODES"]

@@ -1,0 +1,129 @@
+"""What every volcone integrator shares: parameter reading, a per-scene set-up cache keyed on content, and
+Mitsuba's integrator stubs.
+
+The render loop itself is Mitsuba's (``mi.SamplingIntegrator.render`` calls ``sample``); a volcone
+integrator only reads its parameters in ``__init__`` and builds its per-scene device data in ``prepare``.
+This module is re-run for every Mitsuba variant (:func:`volcone.integrators.register_integrators`), so that
+:class:`VolconeIntegrator` derives from that variant's ``mi.SamplingIntegrator``.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from typing import Callable
+
+import mitsuba as mi
+import numpy as np
+
+
+class Params:
+    """Read a plugin's properties; a bad value raises ValueError naming ``plugin: name=value`` and what is accepted."""
+
+    def __init__(self, props: mi.Properties, plugin: str):
+        self.props, self.plugin = props, plugin
+
+    def _fail(self, name, v, accepted):
+        raise ValueError(f"{self.plugin}: {name}={v!r}; accepted: {accepted}")
+
+    def int(self, name, default, lo=None, hi=None, allowed=None):
+        v = self.props.get(name, default)
+        if isinstance(v, float) and v.is_integer():
+            v = int(v)
+        ok = isinstance(v, int) and not isinstance(v, bool)
+        ok = ok and (allowed is None or v in allowed) and (lo is None or v >= lo) and (hi is None or v <= hi)
+        if not ok:
+            self._fail(name, v, f"one of {list(allowed)}" if allowed else
+                       f"an integer in [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]")
+        return v
+
+    def float(self, name, default, lo=-math.inf, hi=math.inf, lo_open=False):
+        v = self.props.get(name, default)
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{self.plugin}: {name}={v!r} is not a number") from None
+        if math.isnan(f) or f < lo or f > hi or (lo_open and f == lo):
+            self._fail(name, v, f"a number in {'(' if lo_open else '['}{lo}, {hi}]")
+        return f
+
+    def choice(self, name, default, allowed):
+        v = self.props.get(name, default)
+        if v not in allowed:
+            self._fail(name, v, ", ".join(repr(a) for a in allowed))
+        return v
+
+    def bool(self, name, default):
+        v = self.props.get(name, default)
+        if not isinstance(v, bool):
+            self._fail(name, v, "true or false")
+        return v
+
+
+def content_key(*parts) -> str:
+    """A hash of numpy arrays (by their bytes) and plain values (by repr): equal inputs, equal keys."""
+    h = hashlib.sha1()
+    for p in parts:
+        h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
+    return h.hexdigest()
+
+
+class VolconeIntegrator(mi.SamplingIntegrator):
+    """Base of volcone's integrators: ``plugin`` names it in every message; ``cached(kind, key, build)``
+    keeps one precomputed value per kind, rebuilt only when its content key changes, and counts the builds
+    (``builds``, which the tests read to check that unchanged inputs reuse the precomputation)."""
+
+    plugin = "volcone"
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        self.params = Params(props, self.plugin)
+        self._cache: dict[str, tuple[str, object]] = {}
+        self.builds: dict[str, int] = {}
+
+    def cached(self, kind: str, key: str, build: Callable[[], object]):
+        slot = self._cache.get(kind)
+        if slot is not None and slot[0] == key:
+            return slot[1]
+        value = build()
+        self._cache[kind] = (key, value)
+        self.builds[kind] = self.builds.get(kind, 0) + 1
+        return value
+
+    def precomputed(self, kind: str, default=KeyError):
+        """The value last built for ``kind`` (``default``, or KeyError, if none)."""
+        if kind not in self._cache:
+            if default is KeyError:
+                raise KeyError(f"{self.plugin}: nothing precomputed for {kind!r} yet")
+            return default
+        return self._cache[kind][1]
+
+    def forget(self, kind: str) -> None:
+        """Drop the cached value of ``kind``: the next render rebuilds it (e.g. a per-view cache in a benchmark)."""
+        self._cache.pop(kind, None)
+
+    def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
+                       with_lobes: bool = True):
+        """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
+        emitters); the grid's alignment check and the phase function's decomposition into lobes are cached
+        on their content."""
+        from .lighting import Lighting, plugin_key, read_scene
+        from .scene_lighting import ambient_lobes, check_grid_alignment
+
+        read = read_scene(scene, self.plugin)
+        grid = read.grid
+        self.cached("alignment", content_key(grid.sigma_t, grid.box_min, grid.box_max),
+                    lambda: check_grid_alignment(grid, plugin=self.plugin))
+        lobes = None
+        if read.env is not None and with_lobes:
+            lobes = self.cached("lobes", content_key(plugin_key(grid.medium.phase_function()), sphere_cones),
+                                lambda: ambient_lobes(grid.medium, sphere_cones, plugin=self.plugin))
+        return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes)
+
+    def aov_names(self):
+        return []
+
+    def traverse(self, callback):
+        pass
+
+
+__all__ = ["Params", "VolconeIntegrator", "content_key"]

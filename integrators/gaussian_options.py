@@ -1,0 +1,139 @@
+"""The options of ``gaussian_cone``: one dataclass, its presets as complete instances, and its reading from
+Mitsuba properties (every option settable from a scene; a preset only changes the starting values)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+from .base import Params
+
+
+@dataclass(frozen=True)
+class GaussianConeOptions:
+    """Every knob of the integrator; the class docstring of :class:`~.gaussian_cone.GaussianConeIntegrator`
+    says what each one does. The field defaults are the ``sampled`` preset's."""
+
+    # the cones
+    split: int = 3
+    shadow_split: int = 1
+    occlusion_distance: float = -1.0
+    shadow_distance: float = -1.0
+    shadow_min_angle: float = 0.1
+    sphere_cones: int = 8
+    # the pyramid and the sample tables
+    pyramid_mode: str = "opacity"
+    opacity_length: str = "voxel"
+    pyramid_resolution: int = 0
+    amplitude: str = "unit"
+    r_sigma: float = 4.0
+    initial_step: float = 3.0
+    analytic_first: bool = False
+    # the unfiltered near field at the apex
+    near_field: float = 2.0
+    near_min: float = 8.0
+    near_step: float = 1.0
+    split_near_field: bool = True
+    cone_sampling: bool = True
+    # the primary ray
+    step_size: float = 0.5
+    termination: float = 0.01
+    max_step_depth: float = 0.5
+    shading: str = "sampled"
+    shading_points: int = 2
+    empty_space_block: int = 8
+    # object space, the benchmark floor, the background
+    light_cache: int = 0
+    emission_absorption: bool = False
+    hide_emitters: bool = False
+
+
+_SAMPLED = GaussianConeOptions()
+
+PRESETS = {
+    # METHOD.md 1.2-1.12 as published: opacity-space filtering of one world unit's opacity (the paper's
+    # transfer-function alpha is per unit length), isolated-Gaussian normalization, gap of 3 sigma_0 before
+    # the first sample (nothing sampled there), lighting at every primary step, no darkness knob.
+    "paper": replace(_SAMPLED, opacity_length="unit", amplitude="paper", r_sigma=2.0, analytic_first=True,
+                     near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False,
+                     max_step_depth=math.inf, shading="steps", shading_points=1),
+    # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
+    # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
+    # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
+    # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
+    # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
+    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, near_min=3.0, cone_sampling=False,
+                        shading="steps", shading_points=1),
+    # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
+    # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
+    # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
+    # points; its cost no longer grows with the steps through matter):
+    # (1) unit amplitude: a uniform medium gets its own optical depth (the paper's 2 (p_r sigma / r)^2 is
+    #     0.46-1.27 of it); (2) r_c = 4 sigma instead of 2 sigma: every Gaussian's 2 sigma support stays
+    #     inside its (sub-)cone, so a surface the cone passes by does not leak into it (the darkening of
+    #     oblique surfaces); (3) each sub-cone's near field along a random direction of its cell of the
+    #     cone, the split pattern turned by a random angle: the unfiltered near field is then an unbiased
+    #     estimate and the split's fixed directions become noise; it reaches at least 8 sigma_0 out, so that
+    #     a wide cone's paths through the medium around the apex are sampled rather than represented by the
+    #     sub-cone axes (a homogeneous slab is then exact at any half-angle).
+    "sampled": _SAMPLED,
+    # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
+    # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
+    # scattering distribution T(t) sigma_t(t), as volpath does.
+    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, near_min=3.0,
+                        cone_sampling=False, termination=1e-3, shading_points=1),
+}
+
+# how each option is read and what it accepts: (Params method, keyword arguments)
+_READERS = {
+    "split": ("int", dict(allowed=(1, 3, 7))),
+    "shadow_split": ("int", dict(allowed=(1, 3, 7))),
+    # a finite length, or negative for "to the edge of the box" (infinity is refused: use -1)
+    "occlusion_distance": ("float", dict(hi=1e30)),
+    "shadow_distance": ("float", dict(hi=1e30)),
+    "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
+    "sphere_cones": ("int", dict(lo=2, hi=64)),
+    "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction"))),
+    "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
+    "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
+    "amplitude": ("choice", dict(allowed=("paper", "unit"))),
+    "r_sigma": ("float", dict(lo=0.5, hi=16.0)),
+    "initial_step": ("float", dict(lo=0.0, hi=1e4)),
+    "analytic_first": ("bool", {}),
+    "near_field": ("float", dict(lo=0.0, hi=64.0)),
+    "near_min": ("float", dict(lo=0.0, hi=256.0)),
+    "near_step": ("float", dict(lo=1e-2, hi=16.0)),
+    "split_near_field": ("bool", {}),
+    "cone_sampling": ("bool", {}),
+    "step_size": ("float", dict(lo=1e-3, hi=64.0)),
+    "termination": ("float", dict(lo=0.0, hi=1.0)),
+    "max_step_depth": ("float", dict(lo=1e-3)),
+    "shading": ("choice", dict(allowed=("steps", "sampled"))),
+    "shading_points": ("int", dict(lo=1, hi=256)),
+    "empty_space_block": ("int", dict(lo=0, hi=256)),
+    "light_cache": ("int", dict(lo=0, hi=1024)),
+    "emission_absorption": ("bool", {}),
+    "hide_emitters": ("bool", {}),
+}
+assert set(_READERS) == {f.name for f in fields(GaussianConeOptions)}
+
+
+def read_options(p: Params) -> tuple[str, GaussianConeOptions]:
+    """(preset name, options): the preset's instance with every property the scene sets read over it."""
+    preset = p.choice("preset", "sampled", tuple(PRESETS))
+    base = PRESETS[preset]
+    values = {}
+    for name, (kind, kw) in _READERS.items():
+        if kind == "choice":
+            values[name] = p.choice(name, getattr(base, name), kw["allowed"])
+        else:
+            values[name] = getattr(p, kind)(name, getattr(base, name), **kw)
+    o = replace(base, **values)
+    if 0 < o.pyramid_resolution < 2:
+        raise ValueError(f"{p.plugin}: pyramid_resolution={o.pyramid_resolution}; accepted: 0 (native) or an "
+                         "integer >= 2")
+    if 0 < o.light_cache < 2:
+        raise ValueError(f"{p.plugin}: light_cache={o.light_cache}; accepted: 0 (image space) or 2..1024")
+    return preset, o
+
+
+__all__ = ["GaussianConeOptions", "PRESETS", "read_options"]

@@ -1,0 +1,175 @@
+"""The single-scattering lighting of a point in the medium, written once for every cone integrator.
+
+At a shading point p seen from direction wi, the radiance scattered toward wi per unit albedo is
+
+    S(p, wi) = w_c L_env(wi) T_ao(p, wi)                       the cone_phase lobe: the AO cone toward the eye
+             + sum_k w_k L_env(d_k) T_sph(p, d_k)              the rest of the phase function: a sphere of cones
+             + sum_suns P_s p(wi, l_s) T_sun(p, l_s)           one shadow cone per sun, weighted by the phase
+
+(:class:`~.scene_lighting.AmbientLobes` holds w_c and the sphere cones d_k, w_k; a :class:`~.scene_lighting.Sun`
+holds l_s and P_s, its radiance integrated over its solid angle). The integrators differ only in the cone
+transmittance T, which they pass in as a callback ``cone_T(kind, p, axis, half_angle_deg, max_dist, active)``,
+``kind`` being ``"ao"``, ``"sphere"`` or ``"sun<i>"``; pbrt-v4's majorant march with its callback is the
+model. Cones are only traced where they can matter: none of length 0 (the light is then unoccluded), none
+toward a sun where the phase function is zero.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .base import content_key
+from .medium import Box, opaque
+from .scene_lighting import AmbientLobes, MediumGrid, Sun, UnsupportedSceneError, medium_grid, scene_lights
+
+
+def env_radiance(env, d, active):
+    """Radiance of the environment emitter arriving from direction d (travelling along -d)."""
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = -d
+    return env.eval(si, active)
+
+
+def phase_value(medium, p, wi, wo, active):
+    """The medium's phase function toward wo (1/sr, Spectrum) for light leaving toward wi."""
+    mei = dr.zeros(mi.MediumInteraction3f)
+    mei.p, mei.wi = p, wi
+    mei.sh_frame = mi.Frame3f(wi)
+    return medium.phase_function().eval_pdf(mi.PhaseFunctionContext(None), mei, wo, active)[0]
+
+
+def plugin_key(obj) -> str:
+    """Content key of a Mitsuba object (a phase function, an emitter): its description and the values of
+    every traversable parameter (never its id, which Python may reuse)."""
+    params = mi.traverse(obj)
+    values = [np.asarray(params[k]) for k in sorted(params.keys())]
+    return content_key(str(obj), sorted(params.keys()), *[np.ascontiguousarray(v) for v in values])
+
+
+@dataclass
+class SceneRead:
+    """The host-side reading of a scene: medium grid, environment emitter (or None) and suns."""
+
+    grid: MediumGrid
+    env: object
+    suns: list
+
+    @property
+    def key(self) -> str:
+        """Changes whenever the medium's extinction, box or phase function, or the lights change."""
+        return content_key(self.grid.sigma_t, self.grid.box_min, self.grid.box_max,
+                           plugin_key(self.grid.medium.phase_function()),
+                           [(s.to_light, s.half_angle_deg, s.power) for s in self.suns],
+                           None if self.env is None else plugin_key(self.env))
+
+
+def read_scene(scene, plugin: str) -> SceneRead:
+    """Read the scene's medium and lights; refusals name ``plugin``."""
+    grid = medium_grid(scene, plugin)
+    env, suns = scene_lights(scene, plugin)
+    return SceneRead(grid, env, suns)
+
+
+class Lighting:
+    """Lights, lobes and cone lengths of one scene, on the device; :meth:`inscattered` is S(p, wi) above.
+
+    ``lobes``: the phase function's :class:`AmbientLobes` (None where the integrator never lights from the
+    environment; :meth:`.base.VolconeIntegrator.scene_lighting` computes and caches them). ``L_ao`` / ``L_sh``: length (world) of the ambient and shadow cones, capped at the box diagonal (nothing
+    occludes beyond the box); a negative distance asks for the box diagonal, as volpath sees to the box edge.
+    """
+
+    def __init__(self, read: SceneRead, *, occlusion_distance: float, shadow_distance: float,
+                 lobes: AmbientLobes | None):
+        grid = read.grid
+        self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
+        self.box = Box(grid.box_min, grid.box_max)
+        self.voxel = float(min(grid.spacing_xyz))
+        self.lobes = lobes if read.env is not None else None
+        diag = grid.diagonal
+        self.L_ao = min(occlusion_distance, diag) if occlusion_distance >= 0 else diag
+        self.L_sh = min(shadow_distance, diag) if shadow_distance >= 0 else diag
+        self.sph_dir = self.sph_w = None
+        if self.lobes is not None and self.lobes.sphere_weights:
+            d = np.asarray(self.lobes.sphere_dirs, np.float32)
+            self.sph_dir = [mi.Float(d[:, k]) for k in range(3)]
+            self.sph_w = mi.Float(np.asarray(self.lobes.sphere_weights, np.float32))
+            for v in self.sph_dir + [self.sph_w]:
+                dr.make_opaque(v)
+
+    # which cones a scene needs, for the integrators that precompute per-cone data (tables, caches)
+    @property
+    def traces_ao(self) -> bool:
+        return self.lobes is not None and self.lobes.cone_weight > 0 and self.L_ao > 0
+
+    @property
+    def traces_sphere(self) -> bool:
+        return self.lobes is not None and bool(self.lobes.sphere_weights) and self.L_ao > 0
+
+    @property
+    def traces_suns(self) -> bool:
+        return bool(self.suns) and self.L_sh > 0
+
+    def env_radiance(self, d, active):
+        return env_radiance(self.env, d, active)
+
+    def ambient(self, p, wi, active, cone_T):
+        """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones."""
+        S = mi.Color3f(0.0)
+        lob = self.lobes
+        L_ao = opaque(self.L_ao)
+        if lob.cone_weight > 0:
+            T = 1.0
+            if self.traces_ao:
+                T = cone_T("ao", p, wi, lob.cone_half_angle_deg, dr.minimum(self.box.exit_distance(p, wi), L_ao),
+                           active)
+            S += opaque(lob.cone_weight) * self.env_radiance(wi, active) * T
+        if not lob.sphere_weights:
+            return S
+        frame = mi.Frame3f(wi)
+        if not self.traces_sphere:  # occlusion_distance = 0: the unoccluded sky, direction by direction
+            for k, w in enumerate(lob.sphere_weights):
+                S += opaque(w) * self.env_radiance(frame.to_world(mi.Vector3f(*lob.sphere_dirs[k])), active)
+            return S
+        n = dr.opaque(mi.UInt32, len(lob.sphere_weights))
+
+        def cond(k, S):
+            return active & (k < n)
+
+        def body(k, S):
+            d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
+            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_ao),
+                       active)
+            return k + 1, S + dr.gather(mi.Float, self.sph_w, k) * self.env_radiance(d, active) * T
+
+        _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
+        return S
+
+    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None):
+        """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
+
+        ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
+        ``sun_T(i)``: sun i's transmittance already known, or None to trace it."""
+        S = mi.Color3f(0.0)
+        if self.env is not None:
+            S += self.ambient(p, wi, active, cone_T) if ambient is None else ambient
+        if not self.suns:
+            return S
+        L_sh = opaque(self.L_sh)
+        for i, s in enumerate(self.suns):
+            d = mi.Vector3f(*(opaque(c) for c in s.to_light))
+            pv = phase_value(self.medium, p, wi, d, active)
+            lit = active & (dr.max(pv) > 0)  # no shadow cone where the phase function is zero
+            T = None if sun_T is None else sun_T(i)
+            if T is None:
+                T = 1.0 if not self.traces_suns else \
+                    cone_T(f"sun{i}", p, d, s.half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_sh), lit)
+            power = mi.Color3f(*(opaque(c) for c in s.power))
+            S += dr.select(lit, power * pv * T, 0.0)
+        return S
+
+
+__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "plugin_key", "Sun",
+           "AmbientLobes", "UnsupportedSceneError"]

@@ -1,0 +1,263 @@
+"""Marches through the medium, written once: the primary ray's step march, and the Simpson optical-depth
+march that the quantile shading, the cones' near field and the references use.
+
+Every march here shares three devices:
+
+- empty-space leaping over the blocks of an :class:`~.occupancy.Occupancy` grid, by whole steps, so that a
+  jittered march keeps its phase (landing on block faces would align the samples of every pixel sample,
+  which biases a coarse march);
+- step shortening by optical depth (``kappa``): a step's optical depth stays below kappa, probed at its
+  start (and its middle), since dense surfaces are thinner than a voxel;
+- opaque scalars for every float, so that a new value does not recompile.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from .medium import coefficients, extinction, one_minus_exp, opaque
+
+
+def leap(occ, ray, t, active, h):
+    """t moved on by whole steps h toward the exit of the empty block it is in (or unchanged)."""
+    if occ is None:
+        return t
+    empty, t_exit = occ.empty_exit(ray, t, active)
+    return dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t)
+
+
+def shorten(seg, kappa, sigma_t):
+    """seg, shortened so that seg * sigma_t stays below kappa."""
+    return dr.minimum(seg, kappa / dr.maximum(sigma_t, 1e-30))
+
+
+def box_span(box, ray, active):
+    """(active, t0, t1): where the ray is inside the box (t0 >= 0)."""
+    hit, t0, t1 = box.bbox().ray_intersect(ray)
+    t0 = dr.maximum(t0, 0.0)
+    return mi.Bool(active) & hit & (t1 > t0), t0, t1
+
+
+#: Where a primary step is shaded: its centre (the paper), the expected scattering depth inside it with the
+#: extinction constant across the step, or a point drawn from the step's own scattering density with the
+#: extinction linear across the step (what a Monte Carlo reference needs; see :func:`march_steps`).
+SHADE_AT = ("centre", "expected", "sampled")
+
+
+def march_steps(medium, ray, t0, t1, active, sampler, inscattered, *, step: float, termination: float,
+                shade_at: str = "centre", max_step_depth: float = math.inf, occ=None):
+    """The paper's march: L = sum_k T_k (1 - e^{-tau_k}) albedo_k S(x_k), composited front to back (METHOD 1.10).
+
+    Steps of ``step`` (world) from a jittered grid tile [t0, t1] (the first ends at t0 + u step, u from the
+    sampler). With a finite ``max_step_depth`` a step is shortened so that its optical depth stays below
+    that value (sigma_t probed at its start and middle), and the next step continues toward the same grid
+    point. The march stops once T < ``termination``. ``inscattered(p, wi, active, sampler)`` is the radiance
+    scattered toward wi per unit albedo at the shading point x_k; the sampler is part of the loop state, so
+    it may draw from it.
+
+    ``shade_at`` (:data:`SHADE_AT`): ``centre`` and ``expected`` read sigma_t and albedo at the step centre
+    (tau_k = sigma_t h_k) and light the centre or the mean scattering depth of that constant-extinction
+    step. ``sampled`` reads sigma_t at the step ends, takes it linear in between (trapezoid tau_k) and
+    lights a point drawn from that step's scattering density sigma(t) T(t), with the albedo there: in dense
+    media the scattering point then stays near the material's front, where a constant-extinction step
+    misplaces it (measured: +15 % on a coarse opaque volume at 0.5 voxel steps).
+    Returns (L (Color3f), T (Float): the transmittance from t0 to where the march stopped).
+    """
+    h = opaque(step)
+    h_min = opaque(1e-3 * step)
+    thr = opaque(termination)
+    adaptive = math.isfinite(max_step_depth)
+    kappa = opaque(max_step_depth if adaptive else 1.0)
+    sampled = shade_at == "sampled"
+    wi = -ray.d
+
+    def cond(a, grid, sig_a, T, L, sampler):
+        return active & (a < t1) & (T > thr)
+
+    def body(a, grid, sig_a, T, L, sampler):
+        a_leap = leap(occ, ray, a, active, h)
+        if occ is not None:
+            leapt = a_leap > a
+            grid = dr.select(leapt, a_leap + h, grid)
+            if sampled:
+                sig_a = dr.select(leapt, extinction(medium, ray(a_leap), active), sig_a)
+            a = a_leap
+        end = dr.minimum(grid, t1)
+        seg = end - a
+        if adaptive:
+            seg = shorten(seg, kappa, sig_a if sampled else extinction(medium, ray(a), active))
+            seg = shorten(seg, kappa, extinction(medium, ray(a + 0.5 * seg), active))
+            seg = dr.maximum(seg, dr.minimum(h_min, end - a))
+        e = dr.select(seg >= end - a, end, a + seg)
+        seg = e - a
+        if sampled:
+            sig_b = extinction(medium, ray(e), active)
+            tau = 0.5 * (sig_a + sig_b) * seg
+            one_minus = one_minus_exp(tau)
+            lit = active & (tau > 0)
+            # invert the optical depth sig_a x + k x^2 / 2 = tau*, tau* ~ e^{-tau} on [0, tau]
+            tau_s = -dr.log(dr.maximum(1 - sampler.next_1d(lit) * one_minus, 1e-30))
+            k = (sig_b - sig_a) / dr.maximum(seg, 1e-30)
+            den = sig_a + dr.safe_sqrt(sig_a * sig_a + 2 * k * tau_s)
+            x = dr.select(den > 0, 2 * tau_s / dr.maximum(den, 1e-30), 0.5 * seg)
+            p_shade = ray(a + dr.clip(x, 0.0, seg))
+            sigma_s, st = coefficients(medium, p_shade, lit)
+        else:
+            sig_b = sig_a
+            sigma_s, st = coefficients(medium, ray(0.5 * (a + e)), active)
+            tau = st * seg
+            one_minus = one_minus_exp(tau)
+            lit = active & (tau > 0)
+            if shade_at == "centre":
+                p_shade = ray(0.5 * (a + e))
+            else:  # mean scattering depth in a step of constant extinction, from its start
+                depth = dr.select(tau > 1e-3, 1 / dr.maximum(st, 1e-30)
+                                  - seg * dr.exp(-tau) / dr.maximum(one_minus, 1e-30), 0.5 * seg)
+                p_shade = ray(a + depth)
+        albedo = dr.select(st > 0, sigma_s / dr.maximum(st, 1e-30), 0.0)
+        lit &= dr.max(albedo) > 0  # no lighting where nothing scatters
+        S = inscattered(p_shade, wi, lit, sampler)
+        L = L + dr.select(lit, T * one_minus * albedo * S, 0.0)
+        grid = dr.select(e >= grid, grid + h, grid)
+        return e, grid, sig_b, T * dr.exp(-tau), L, sampler
+
+    first = t0 + sampler.next_1d(active) * h
+    sig0 = extinction(medium, ray(t0), active) if sampled else mi.Float(0.0)
+    state = (mi.Float(t0), first, sig0, mi.Float(1.0), mi.Color3f(0.0), sampler)
+    _, _, _, T, L, _ = dr.while_loop(state, cond, body, labels=("a", "grid", "sig_a", "T", "L", "sampler"),
+                                     label="primary")
+    return L, T
+
+
+def primary_radiance(lighting, sampler, ray, active, inscattered, *, step, termination, shade_at="centre",
+                     max_step_depth=math.inf, hide_emitters=False, occ=None):
+    """The radiance of a camera ray: :func:`march_steps` through the lighting's box, plus the environment
+    seen through it unless ``hide_emitters``. Returns Color3f."""
+    ray = mi.Ray3f(ray)
+    active, t0, t1 = box_span(lighting.box, ray, active)
+    L, T = march_steps(lighting.medium, ray, t0, t1, active, sampler, inscattered, step=step,
+                       termination=termination, shade_at=shade_at, max_step_depth=max_step_depth, occ=occ)
+    if lighting.env is not None and not hide_emitters:
+        L += dr.select(active, T, 1.0) * lighting.env_radiance(ray.d, mi.Bool(True))
+    return L
+
+
+def read_march_params(obj, p, *, shade_at: str, max_step_depth: float | None = 0.5,
+                      sphere_cones_min: int = 1) -> None:
+    """Set the parameters every step-marching peer shares on ``obj``, read from Params ``p``: cone lengths,
+    primary march, sky cones, background."""
+    obj.occlusion_distance = p.float("occlusion_distance", -1.0)
+    obj.shadow_distance = p.float("shadow_distance", -1.0)
+    obj.step_size = p.float("step_size", 0.5, lo=1e-3, hi=64.0)
+    obj.termination = p.float("termination", 0.01, lo=0.0, hi=1.0)
+    if max_step_depth is not None:
+        obj.max_step_depth = p.float("max_step_depth", max_step_depth, lo=1e-3, hi=math.inf)
+    obj.shade_at = p.choice("shade_at", shade_at, SHADE_AT)
+    obj.sphere_cones = p.int("sphere_cones", 8, lo=sphere_cones_min, hi=64)
+    obj.hide_emitters = p.bool("hide_emitters", False)
+
+
+def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, probe_mid=True, occ=None,
+                  tau_star=None, tau0=None):
+    """March the optical depth from t0 (where it is tau0) toward t1; with tau_star, stop where it is reached.
+
+    Simpson steps of ``step`` (world, a Float or a Python float) from t0, two extinction lookups a step (the
+    end value is carried into the next): along a ray the trilinear extinction is a cubic inside a voxel,
+    which the midpoint rule misses by a large fraction where a dense surface rises. With ``kappa`` a step
+    is shortened so that its optical depth stays below kappa, probed at its start (and, with
+    ``probe_mid``, its middle); empty blocks of ``occ`` are leapt over by whole steps. The march stops once
+    the depth reaches ``tau_max``.
+
+    Returns (t, tau, x, found): the start of the step in which tau_star is reached, the optical depth there,
+    the point inside the step where it is reached (the extinction taken as the parabola through the step's
+    three values), and whether it was; or the end of the march (x = t0, found False). Resuming from the
+    returned start repeats the same steps."""
+    h = step if isinstance(step, mi.Float) else opaque(step)
+    h_min = 1e-3 * h
+    tau_lim = opaque(tau_max)
+
+    def sig(t):
+        return extinction(medium, ray(t), active)
+
+    def cond(t, tau, s_a, x_t, done):
+        return active & ~done & (t < t1) & (tau < tau_lim)
+
+    def body(t, tau, s_a, x_t, done):
+        t_leap = leap(occ, ray, t, active, h)
+        if occ is not None:
+            s_a = dr.select(t_leap > t, sig(t_leap), s_a)
+            t = t_leap
+        seg = dr.maximum(dr.minimum(h, t1 - t), 0.0)
+        if kappa is not None:
+            seg = shorten(seg, kappa, s_a)
+            if probe_mid:
+                seg = shorten(seg, kappa, sig(t + 0.5 * seg))
+            seg = dr.maximum(seg, dr.minimum(h_min, t1 - t))
+        s_m, s_b = sig(t + 0.5 * seg), sig(t + seg)
+        d_tau = seg * (s_a + 4 * s_m + s_b) / 6
+        if tau_star is None:
+            return t + seg, tau + d_tau, s_b, x_t, mi.Bool(False)
+        done = (tau + d_tau >= tau_star) & (seg > 0)
+        # invert tau(x) = int_0^x q, q the parabola through (0, s_a), (seg/2, s_m), (seg, s_b): Newton
+        inv = 1 / dr.maximum(seg, 1e-30)
+        c = 2 * (s_a + s_b - 2 * s_m) * inv * inv
+        bq = (s_b - s_a) * inv - c * seg
+        want = tau_star - tau
+        x = seg * dr.clip(want / dr.maximum(d_tau, 1e-30), 0.0, 1.0)
+        for _ in range(2):
+            f = x * (s_a + x * (0.5 * bq + x * c / 3)) - want
+            q = s_a + x * (bq + x * c)
+            x = dr.clip(x - f / dr.maximum(q, 1e-6 * (s_a + s_m + s_b) + 1e-30), 0.0, seg)
+        return dr.select(done, t, t + seg), dr.select(done, tau, tau + d_tau), \
+            dr.select(done, s_a, s_b), t + x, done
+
+    state = (mi.Float(t0), mi.Float(0.0) if tau0 is None else mi.Float(tau0), sig(mi.Float(t0)),
+             mi.Float(t0), mi.Bool(False))
+    t, tau, _, x_t, done = dr.while_loop(state, cond, body, labels=("t", "tau", "s_a", "x_t", "done"),
+                                         label="optical_depth")
+    return t, tau, x_t, done
+
+
+def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
+                    termination: float, kappa=None, occ=None):
+    """``n_points`` lighting evaluations along the ray, at depths drawn from its scattering distribution.
+
+    The ray's scattering distribution in [t0, t1] has the CDF (1 - T(t)) / (1 - T_tot); the K points sit at
+    its quantiles (k + xi) / K (``xi`` uniform, one per pixel sample: stratified), each weighted
+    (1 - T_tot) / K: an unbiased estimate of the single-scattering integral for any K, whose points follow
+    the opacity rather than a fixed step, so that a dense surface is lit where light scatters in it and
+    empty or transparent stretches cost nothing. The march toward each quantile resumes where the previous
+    one stopped. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi per unit albedo at
+    the k-th point. Returns (L (Color3f), T_tot (Float))."""
+    tau_max = -math.log(max(termination, 1e-12))
+    march = dict(step=step, tau_max=tau_max, kappa=kappa, occ=occ)
+    _, tau_tot, _, _ = optical_depth(medium, ray, t0, t1, active, **march)
+    T_tot = dr.exp(-tau_tot)
+    opacity = 1 - T_tot
+    n = dr.opaque(mi.UInt32, n_points)
+    inv_n = opaque(1.0 / n_points)
+    wi = -ray.d
+    go = active & (T_tot < 1)
+
+    def cond(k, t, tau, L):
+        return go & (k < n)
+
+    def body(k, t, tau, L):
+        u = dr.minimum((mi.Float(k) + xi) * inv_n, 0.99999994)  # a stratified sampler may give xi = 1
+        tau_star = -dr.log(dr.maximum(1 - u * opacity, 1e-30))
+        t, tau, t_s, found = optical_depth(medium, ray, t, t1, go, tau_star=tau_star, tau0=tau, **march)
+        sigma_s, sigma_t = coefficients(medium, ray(t_s), go)
+        albedo = sigma_s / dr.maximum(sigma_t, 1e-30)
+        lit = go & found & (sigma_t > 0) & (dr.max(albedo) > 0)
+        S = inscattered(ray(t_s), wi, lit, k)
+        return k + 1, t, tau, L + dr.select(lit, opacity * inv_n * albedo * S, 0.0)
+
+    state = (mi.UInt32(0), mi.Float(t0), mi.Float(0.0), mi.Color3f(0.0))
+    _, _, _, L = dr.while_loop(state, cond, body, labels=("k", "t", "tau", "L"), label="shading_points")
+    return L, T_tot
+
+
+__all__ = ["SHADE_AT", "leap", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
+           "optical_depth", "march_quantiles"]
