@@ -12,7 +12,8 @@ def register_integrators() -> None:
                               ("cone_mc", "cone_mc", "ConeMCIntegrator"),
                               ("voxel_cone", "voxel_cone", "VoxelConeIntegrator"),
                               ("sat", "sat", "SATIntegrator"),
-                              ("slice_dos", "slice_dos", "SliceDOSIntegrator")):
+                              ("slice_dos", "slice_dos", "SliceDOSIntegrator"),
+                              ("volpath_grid", "volpath_grid", "VolpathGridIntegrator")):
         full = f"{__name__}.{module}"
         try:
             mod = importlib.import_module(full)

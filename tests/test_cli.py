@@ -204,3 +204,156 @@ def test_scene_writes_xml_that_renders(capsys, tmp_path, small_config):
     assert rc == 0, err
     img = read_exr(out_exr)
     assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
+
+
+def test_compare_reads_png_and_prints_json(capsys, tmp_path):
+    import json
+
+    from volcone.images import write_png
+
+    ref = np.full((6, 8, 3), 0.5, np.float32)
+    write_png(tmp_path / "ref.png", ref)
+    write_png(tmp_path / "same.png", ref)
+    write_exr(tmp_path / "ref.exr", ref)
+    rc, out, err = run(capsys, "compare", tmp_path / "same.png", tmp_path / "ref.png", "--json")
+    assert rc == 0, err
+    d = json.loads(out)  # one JSON object, nothing else on stdout
+    assert d["rmse"] == 0 and d["psnr"] is None  # identical: infinite PSNR, JSON's null
+    # a PNG against an EXR: the PNG is linearized (sRGB 8-bit: within 1/255 of the display value)
+    rc, out, err = run(capsys, "compare", tmp_path / "same.png", tmp_path / "ref.exr", "--json")
+    assert rc == 0, err
+    assert 0 < json.loads(out)["rel_rmse"] < 0.01
+
+
+def test_render_xml_parameters_resolution_and_spp(capsys, tmp_path, small_config):
+    folder = tmp_path / "sc"
+    rc, out, err = run(capsys, "scene", small_config, folder, "--res", 8, 6, "--spp", 3)
+    assert rc == 0, err
+    xml = folder / "scene.xml"
+    # the scene's own sample count and film unless given
+    rc, out, err = run(capsys, "render", xml, "-o", tmp_path / "a.exr")
+    assert rc == 0, err
+    assert read_exr(tmp_path / "a.exr").shape == (6, 8, 3) and "spp=3" in out
+    assert read_exr_metadata(tmp_path / "a.exr")["spp"] == 3
+    # --res and --spp applied to the XML; -D sets its $parameters (the same as mi.load_file(path, split=...))
+    rc, out, err = run(capsys, "render", xml, "--res", 5, 4, "--spp", 2, "-D", "split=7", "-o", tmp_path / "b.exr")
+    assert rc == 0, err
+    b = read_exr(tmp_path / "b.exr")
+    assert b.shape == (4, 5, 3) and "spp=2" in out
+    scene = mi.load_file(str(xml), resx="5", resy="4", split="7")
+    want = np.array(mi.render(scene, spp=2, seed=0), np.float32)[..., :3]
+    assert np.allclose(b, want, rtol=1e-5, atol=1e-7)
+    # an unknown -D name is an error that lists the scene's parameters
+    rc, out, err = run(capsys, "render", xml, "-D", "no_such=5", "-o", tmp_path / "c.exr")
+    assert rc == 2 and "no_such" in err and "resx=8" in err and "split=3" in err
+    assert not (tmp_path / "c.exr").exists()
+
+
+def test_render_foreign_xml_with_res(capsys, tmp_path, small_config):
+    """A scene without volcone's <default>s: --res rewrites its film; its relative files still resolve."""
+    folder = tmp_path / "sc"
+    assert run(capsys, "scene", small_config, folder, "--res", 8, 8)[0] == 0
+    xml = folder / "scene.xml"
+    text = xml.read_text()
+    for name, v in re.findall(r'<default name="(\w+)" value="([^"]*)"/>', text):
+        text = text.replace(f'"${name}"', f'"{v}"')
+    assert "$" not in text
+    text = "\n".join(line for line in text.splitlines() if "<default " not in line)
+    foreign = folder / "foreign.xml"
+    foreign.write_text(text)
+    out_exr = tmp_path / "f.exr"
+    rc, out, err = run(capsys, "render", foreign, "--res", 6, 3, "-o", out_exr)
+    assert rc == 0, err
+    assert read_exr(out_exr).shape == (3, 6, 3)
+
+
+def test_render_volume_file_with_the_default_transfer_function(capsys, tmp_path):
+    nib = pytest.importorskip("nibabel")
+    z, y, x = np.mgrid[:12, :10, :8]
+    ball = ((x - 4) ** 2 + (y - 5) ** 2 + (z - 6) ** 2 < 16).astype(np.int16) * 900 - 1000  # CT-like: air -1000
+    nib.save(nib.Nifti1Image(np.ascontiguousarray(ball.transpose(2, 1, 0)), np.diag([2.0, 2.0, 2.0, 1.0])),
+             str(tmp_path / "scan.nii.gz"))
+    rc, out, err = run(capsys, "render", tmp_path / "scan.nii.gz", "--res", 8, "--spp", 1, "-o", tmp_path / "s.exr")
+    assert rc == 0, err
+    img = read_exr(tmp_path / "s.exr")
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
+
+
+def test_variant_anywhere_on_the_line(capsys, tmp_path, small_config):
+    for argv in (["-m", mi.variant(), "render", small_config], ["render", small_config, "--variant", mi.variant()],
+                 ["render", small_config, "-m", mi.variant()]):
+        rc, out, err = run(capsys, *argv, "--spp", 1, "--res", 4, "-o", tmp_path / "v.exr")
+        assert rc == 0, (argv, err)
+
+
+def test_reference_with_a_single_batch(capsys, tmp_path, small_config):
+    """One batch has no noise estimate: reported as n/a, and the mean is written (it crashed)."""
+    rc, out, err = run(capsys, "reference", small_config, "--res", 4, 4, "--spp", 4, "--batch", 4, "--quiet",
+                       "-o", tmp_path / "ref.exr")
+    assert rc == 0, err
+    assert "n/a" in out and (tmp_path / "ref.exr").is_file() and (tmp_path / "ref.png").is_file()
+
+
+def test_unknown_integrator_lists_the_available_ones(capsys, small_config):
+    rc, out, err = run(capsys, "render", small_config, "-i", "nosuch")
+    assert rc == 2 and "nosuch" in err and "available integrators" in err
+    for name in ("gaussian_cone", "volpath", "path"):
+        assert name in err
+
+
+BAD_ARGS = [
+    ["render", "{cfg}", "--res", "-5"], ["render", "{cfg}", "--res", "0", "8"], ["render", "{cfg}", "--res", "1", "2", "3"],
+    ["render", "{cfg}", "--res", "99999"], ["render", "{cfg}", "--spp", "0"], ["render", "{cfg}", "--seed", "-1"],
+    ["render", "{cfg}", "-s", "3"], ["render", "{cfg}", "-t", "0"], ["render", "{cfg}", "-o", "{tmp}/x.jpg"],
+    ["render", "{cfg}", "-D", "=3"], ["render", "{cfg}", "-o", "{tmp}/afile/x.exr"],
+    ["--variant", "scalar_rgb", "render", "{cfg}"], ["render", "{cfg}", "--variant", "llvm_ad_mono"],
+    ["render", "{cfg}", "-m", "no_such_variant"], ["--variant", "cuda_ad_rgb", "render", "{cfg}"],
+    ["orbit", "{cfg}", "--res", "-5"], ["orbit", "{cfg}", "--frames", "0"], ["orbit", "{cfg}", "--spp", "0"],
+    ["orbit", "{cfg}", "-o", "{tmp}/x.mp4"],
+    ["reference", "{cfg}", "--res", "0"], ["reference", "{cfg}", "--spp", "0"], ["reference", "{cfg}", "--noise", "-1"],
+    ["reference", "{cfg}", "--max-time", "0"], ["reference", "{cfg}", "--variant", "scalar_rgb"],
+    ["compare", "{tmp}/afile", "{tmp}/afile"], ["compare", "{tmp}/a.exr"],
+    ["scene", "{cfg}", "{tmp}/afile"], ["scene", "{cfg}", "{tmp}/sc", "--res", "0"], ["scene", "{cfg}", "{tmp}/sc", "--spp", "0"],
+    ["main", "--res", "-5"], ["main", "--res", "8", "9"], ["main", "--spp", "0"], ["main", "--ref-spp", "0"],
+    ["evaluate", "--res", "-5"], ["evaluate", "--spp", "0"], ["evaluate", "--downsample", "0"],
+    ["bench", "--res", "0"], ["bench", "--ref-spp", "0"],
+    ["figures", "--res", "abc"], ["figures", "--spp", "-2"],
+    ["doctor", "--no-such-flag"], ["no_such_command"],
+]
+
+
+@pytest.mark.parametrize("argv", BAD_ARGS, ids=[" ".join(a).replace("{", "").replace("}", "") for a in BAD_ARGS])
+def test_every_subcommand_refuses_bad_arguments_in_one_line(capsys, tmp_path, small_config, argv):
+    """Bad arguments: exit status 2, one line on stderr, no traceback, nothing written."""
+    (tmp_path / "afile").write_text("x")
+    argv = [a.format(cfg=small_config, tmp=tmp_path) for a in argv]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    rc, out, err = run(capsys, *argv)
+    assert rc == 2, (rc, out, err)
+    assert "Traceback" not in err + out and err.count("\n") == 1 and "error: " in err, err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+
+
+@pytest.mark.parametrize("argv", [
+    pytest.param(["render", "{cfg}", "--seed", "-1"], id="negative-seed"),
+    pytest.param(["render", "{cfg}", "-o", "{tmp}/afile/x.exr"], id="output-under-a-file"),
+    pytest.param(["scene", "{cfg}", "{tmp}/afile"], id="scene-folder-is-a-file"),
+])
+def test_cli_errors_are_one_line_not_tracebacks(capsys, tmp_path, small_config, argv):
+    (tmp_path / "afile").write_text("x")
+    rc, out, err = run(capsys, *[a.format(cfg=small_config, tmp=tmp_path) for a in argv])
+    assert rc == 2 and "Traceback" not in err and err.count("\n") == 1, err
+
+
+def test_python_dash_m_and_the_console_script_agree(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "volcone", "render", "x", "--res", "-5"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "--res" in r.stderr and "Traceback" not in r.stderr
+    script = shutil.which("volcone")
+    if script:
+        r2 = subprocess.run([script, "render", "x", "--res", "-5"], capture_output=True, text=True, timeout=120)
+        assert (r2.returncode, r2.stderr) == (r.returncode, r.stderr)

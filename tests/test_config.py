@@ -256,3 +256,33 @@ def test_to_dict_round_trip():
     assert from_dict(d, cfg.source) == cfg
     d["camera"]["fov"] = 1.0  # a deep copy
     assert cfg.camera["fov"] == 38.0
+
+
+def test_transfer_from_paraview_or_the_histogram(tmp_path):
+    import json
+
+    import mitsuba as mi
+    import numpy as np
+
+    from volcone.config import config_for_volume
+    from volcone.scene import medium_grids
+
+    np.save(tmp_path / "v.npy", np.linspace(0, 200, 4 * 5 * 6, dtype=np.float32).reshape(4, 5, 6))
+    (tmp_path / "tf.json").write_text(json.dumps([{"Name": "r", "RGBPoints": [0, 1, 0, 0, 200, 1, 0, 0],
+                                                   "Points": [0, 0, 0.5, 0, 200, 0.5, 0.5, 0]}]))
+    (tmp_path / "c.toml").write_text('[volume]\nfile = "v.npy"\n[transfer]\nparaview = "tf.json"\n')
+    cfg = load_config(tmp_path / "c.toml")
+    sigma_t, albedo, _ = medium_grids(cfg)
+    assert np.all(albedo[..., 0] == 1) and np.all(albedo[..., 1:] == 0)
+    assert sigma_t.max() == pytest.approx(-math.log(0.5), rel=1e-5)  # alpha 0.5 per unit at the top value
+    auto = config_for_volume(tmp_path / "v.npy")
+    assert auto.transfer["auto"] is True and auto.name == "v" and auto.lighting["model"] == "both"
+    s2, _, _ = medium_grids(auto)
+    assert s2.min() == 0 and s2.max() > 0
+    assert mi.variant() is not None
+    with pytest.raises(ConfigError, match=r"paraview and control points"):
+        from_dict({"volume": {"file": "v.npy"}, "transfer": {"paraview": "tf.json", "values": [0, 1]}})
+    with pytest.raises(ConfigError, match=r"\[transfer\] auto"):
+        from_dict({"volume": {"file": "v.npy"}, "transfer": {"auto": "yes"}})
+    with pytest.raises(ConfigError, match="does not exist"):
+        config_for_volume(tmp_path / "missing.nii.gz")

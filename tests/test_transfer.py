@@ -137,3 +137,57 @@ def test_bad_constructor_arguments():
         TransferFunction.from_dict({"values": [0, 1], "color": [1, 1, 1]})
     with pytest.raises(ValueError, match="'color': missing"):
         TransferFunction.from_dict({"values": [0, 1], "alpha": [0, 1]})
+
+
+# ---------------------------------------------------------------- ParaView JSON and the histogram default
+
+
+PARAVIEW = [{"Name": "bone", "ColorSpace": "RGB",
+             "RGBPoints": [0.0, 0.0, 0.0, 0.0, 100.0, 1.0, 0.5, 0.0, 200.0, 1.0, 1.0, 1.0],
+             "Points": [0.0, 0.0, 0.5, 0.0, 50.0, 0.2, 0.5, 0.0, 200.0, 0.8, 0.5, 0.0]},
+            {"Name": "grey", "RGBPoints": [0.0, 0.5, 0.5, 0.5, 10.0, 0.5, 0.5, 0.5]}]
+
+
+def test_paraview_preset_points_and_unit_distance(tmp_path):
+    import json
+
+    from volcone.transfer import from_paraview
+
+    p = tmp_path / "tf.json"
+    p.write_text(json.dumps(PARAVIEW))
+    tf = from_paraview(p)
+    assert tf.name == "bone" and tf.kind == "opacity"
+    assert tf.values.tolist() == [0.0, 50.0, 100.0, 200.0]  # the union of both maps' points
+    # colour at 50: halfway from black to (1, 0.5, 0); opacity at 100: 0.2 + (0.8 - 0.2) * 50 / 150 = 0.4
+    assert tf.colors[1].tolist() == pytest.approx([0.5, 0.25, 0.0])
+    assert tf.amounts.tolist() == pytest.approx([0.0, 0.2, 0.4, 0.8])
+    # ParaView's opacity of a slab of 2 world units: 1 - sqrt(1 - a) for one unit
+    tf2 = from_paraview(p, unit_distance=2.0)
+    assert tf2.amounts[3] == pytest.approx(1 - math.sqrt(0.2))
+    # no opacity map: a linear ramp over the colour map's range
+    grey = from_paraview(p, name="grey")
+    assert grey.values.tolist() == [0.0, 10.0] and grey.amounts.tolist() == [0.0, 1.0]
+    with pytest.raises(ValueError, match=r"no preset named 'nope'.*bone"):
+        from_paraview(p, name="nope")
+    (tmp_path / "bad.json").write_text(json.dumps([{"RGBPoints": [0, 1, 1]}]))
+    with pytest.raises(ValueError, match="groups of 4"):
+        from_paraview(tmp_path / "bad.json")
+
+
+def test_default_transfer_function_from_the_histogram():
+    from volcone.transfer import default_for, otsu_threshold
+
+    rng = np.random.default_rng(0)
+    # CT-like: air around -1000, tissue around 40, bone around 1000 (a third of the voxels each)
+    x = np.concatenate([rng.normal(-1000, 20, 4000), rng.normal(40, 20, 4000), rng.normal(1000, 30, 4000)])
+    t = otsu_threshold(x)
+    assert np.mean(x[:4000] < t) > 0.99 and np.all(x[4000:] > t)  # splits the air from the rest
+    vol = Volume(data=x.reshape(12, 10, 100).astype(np.float32), spacing_xyz=(0.5, 0.5, 0.5))
+    tf = default_for(vol)
+    assert tf.values[0] == pytest.approx(np.percentile(x, 0.5)) and tf.values[-1] == pytest.approx(np.percentile(x, 99.5))
+    sigma_air, sigma_bone = tf.sigma_t(np.array([-1000.0, 1000.0]))
+    assert sigma_air == 0 and sigma_bone > 0
+    # opacity per voxel 0.5 at the top, per world unit with spacing 0.5: 1 - 0.5^2
+    assert tf.amounts[-1] == pytest.approx(0.75)
+    const = default_for(Volume(data=np.full((2, 2, 2), 7.0, np.float32)))  # a constant volume still works
+    assert np.all(np.diff(const.values) > 0)

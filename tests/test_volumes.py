@@ -377,3 +377,139 @@ def test_engine_small_version(engine):
     assert small.world_size_xyz == pytest.approx(engine.world_size_xyz)
     # box means preserve the average grey level (up to rounding)
     assert abs(float(small.data.mean()) - float(engine.data.mean())) < 1.0
+
+
+# ---------------------------------------------------------------- medical formats (files written here)
+
+
+def _xyz(vol):
+    """A Volume's data in (x, y, z) index order."""
+    return vol.data.transpose(2, 1, 0)
+
+
+def test_raw_is_memory_mapped(tmp_path):
+    a = _ramp((3, 4, 5), np.uint16)
+    (tmp_path / "a.raw").write_bytes(a.tobytes())
+    vol = V.load_volume(tmp_path / "a.raw", dims=(5, 4, 3), dtype="uint16")
+    assert np.array_equal(vol.data, a)
+    assert not vol.data.flags.owndata and not vol.data.flags.writeable  # a read-only view of the mapped file
+    (tmp_path / "b.raw").write_bytes(a.astype(">u2").tobytes())
+    big = V.load_volume(tmp_path / "b.raw", dims=(5, 4, 3), dtype="uint16", byte_order="big")
+    assert big.data.dtype == np.uint16 and big.data.dtype.isnative and np.array_equal(big.data, a)
+
+
+@pytest.mark.parametrize("axes,expect", [
+    # columns: the world (RAS) direction of the file's index axes i, j, k, with the voxel sizes
+    (np.diag([-2.0, 3.0, 1.5]), lambda d: d[::-1, :, :]),                  # i runs to the left: flipped
+    (np.array([[0, 2.0, 0], [0, 0, 3.0], [1.5, 0, 0]]), lambda d: d.transpose(1, 2, 0)),  # i = S, j = R, k = A
+])
+def test_nifti_spacing_and_orientation(tmp_path, axes, expect):
+    nib = pytest.importorskip("nibabel")
+    d = _ramp((4, 5, 6), np.int16)  # nibabel's order: (i, j, k)
+    affine = np.eye(4)
+    affine[:3, :3] = axes
+    for name in ("a.nii", "a.nii.gz"):
+        nib.save(nib.Nifti1Image(d, affine), str(tmp_path / name))
+        vol = V.load_volume(tmp_path / name)
+        assert np.array_equal(_xyz(vol), expect(d)) and vol.data.dtype == np.int16
+        assert vol.spacing_xyz == pytest.approx((2.0, 3.0, 1.5))
+    assert vol.name == "a"
+
+
+def test_nifti_scaling_and_bad_files(tmp_path):
+    nib = pytest.importorskip("nibabel")
+    img = nib.Nifti1Image(np.ones((2, 3, 4), np.int16), np.eye(4))
+    img.header.set_slope_inter(2.0, -1.0)
+    nib.save(img, str(tmp_path / "s.nii"))
+    assert np.all(V.load_volume(tmp_path / "s.nii").data == 1.0)  # 2 * 1 - 1
+    nib.save(nib.Nifti1Image(np.ones((2, 3, 4, 2), np.int16), np.eye(4)), str(tmp_path / "t.nii"))
+    with pytest.raises(ValueError, match=r"t\.nii.*3D"):
+        V.load_volume(tmp_path / "t.nii")
+    (tmp_path / "junk.nii.gz").write_bytes(b"junk")
+    with pytest.raises(ValueError, match=r"junk\.nii\.gz.*NIfTI"):
+        V.load_volume(tmp_path / "junk.nii.gz")
+
+
+def _mha_header(dims, etype="MET_SHORT", spacing=(0.5, 0.7, 2.0), matrix="1 0 0 0 1 0 0 0 1", msb=False,
+                compressed=False, data_file="LOCAL"):
+    return ("ObjectType = Image\nNDims = 3\n"
+            f"BinaryDataByteOrderMSB = {'True' if msb else 'False'}\n"
+            f"CompressedData = {'True' if compressed else 'False'}\n"
+            f"TransformMatrix = {matrix}\nOffset = 0 0 0\n"
+            f"ElementSpacing = {' '.join(map(str, spacing))}\nDimSize = {' '.join(map(str, dims))}\n"
+            f"ElementType = {etype}\nElementDataFile = {data_file}\n").encode()
+
+
+def test_metaimage_inline_separate_and_compressed(tmp_path):
+    import zlib
+
+    d = _ramp((3, 4, 5), np.int16)  # (z, y, x)
+    # identity TransformMatrix is LPS: x runs to the left and y to the back, both flipped to RAS
+    want = d.transpose(2, 1, 0)[::-1, ::-1, :]
+    (tmp_path / "a.mha").write_bytes(_mha_header((5, 4, 3)) + d.astype("<i2").tobytes())
+    (tmp_path / "b.mhd").write_bytes(_mha_header((5, 4, 3), msb=True, data_file="b.raw"))
+    (tmp_path / "b.raw").write_bytes(d.astype(">i2").tobytes())
+    (tmp_path / "c.mha").write_bytes(_mha_header((5, 4, 3), compressed=True) + zlib.compress(d.astype("<i2").tobytes()))
+    for name in ("a.mha", "b.mhd", "c.mha"):
+        vol = V.load_volume(tmp_path / name)
+        assert np.array_equal(_xyz(vol), want), name
+        assert vol.spacing_xyz == pytest.approx((0.5, 0.7, 2.0)) and vol.data.dtype == np.int16
+    # a direction matrix with x pointing right (-L) keeps that axis
+    (tmp_path / "r.mha").write_bytes(_mha_header((5, 4, 3), matrix="-1 0 0 0 1 0 0 0 1") + d.astype("<i2").tobytes())
+    assert np.array_equal(_xyz(V.load_volume(tmp_path / "r.mha")), d.transpose(2, 1, 0)[:, ::-1, :])
+
+
+def test_metaimage_refusals(tmp_path):
+    d = np.zeros((3, 4, 5), np.int16)
+    (tmp_path / "short.mha").write_bytes(_mha_header((5, 4, 3)) + d.tobytes()[:-2])
+    with pytest.raises(ValueError, match=r"short\.mha.*size mismatch"):
+        V.load_volume(tmp_path / "short.mha")
+    (tmp_path / "rgb.mha").write_bytes(_mha_header((5, 4, 3), etype="MET_RGB") + d.tobytes())
+    with pytest.raises(ValueError, match=r"rgb\.mha.*MET_RGB.*accepted"):
+        V.load_volume(tmp_path / "rgb.mha")
+    (tmp_path / "nodata.mhd").write_bytes(_mha_header((5, 4, 3), data_file="gone.raw"))
+    with pytest.raises(FileNotFoundError, match="gone.raw"):
+        V.load_volume(tmp_path / "nodata.mhd")
+
+
+def _write_dicom_series(folder, vol_zyx, spacing=(0.8, 0.6), dz=2.5, intercept=-1024):
+    pydicom = pytest.importorskip("pydicom")
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+
+    folder.mkdir()
+    series = generate_uid()
+    order = [2, 0, 3, 1] if len(vol_zyx) == 4 else list(range(len(vol_zyx)))  # written out of order
+    for n, k in enumerate(order):
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID = CTImageStorage, generate_uid()
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds = Dataset()
+        ds.file_meta = meta
+        ds.SOPClassUID, ds.SOPInstanceUID, ds.SeriesInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID, series
+        ds.Modality = "CT"
+        ds.Rows, ds.Columns = vol_zyx.shape[1:]
+        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
+        ds.PixelSpacing = [spacing[0], spacing[1]]  # between rows, between columns
+        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+        ds.ImagePositionPatient = [0, 0, k * dz]
+        ds.RescaleSlope, ds.RescaleIntercept = 1, intercept
+        ds.PixelData = np.ascontiguousarray(vol_zyx[k], dtype="<u2").tobytes()
+        pydicom.dcmwrite(str(folder / f"slice{n}.dcm"), ds, enforce_file_format=True)
+    (folder / "notes.txt").write_text("not a DICOM file: skipped")
+
+
+def test_dicom_series_folder(tmp_path):
+    raw = (_ramp((4, 3, 5)) + 1000).astype(np.uint16)  # (slice, row, column)
+    _write_dicom_series(tmp_path / "ct", raw)
+    vol = V.load_volume(tmp_path / "ct")
+    hu = raw.astype(np.int32) - 1024
+    # LPS with identity orientation: columns run to the left, rows to the back: both flipped to RAS
+    assert np.array_equal(_xyz(vol), hu.transpose(2, 1, 0)[::-1, ::-1, :])
+    assert vol.data.dtype == np.int16  # Hounsfield units
+    assert vol.spacing_xyz == pytest.approx((0.6, 0.8, 2.5)) and vol.name == "ct"
+    assert V.is_volume_path(tmp_path / "ct") and V.is_volume_path("x.nii.gz") and not V.is_volume_path("x.toml")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match=r"empty.*no DICOM image slices"):
+        V.load_volume(tmp_path / "empty")

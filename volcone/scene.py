@@ -405,7 +405,7 @@ def load_xml_scene(path: str | Path, params: dict | None = None, resolution=None
     """``mi.load_file(path, **params)``, with the film of the first sensor set to ``resolution`` (W, H) if given.
 
     Where the scene declares :data:`RESOLUTION_PARAMS` they are set; otherwise the film's width and height
-    are rewritten in a copy of the XML, loaded from a string with the scene's folder on the search path.
+    are rewritten in a copy of the XML (its relative file names made absolute), loaded from a string.
     """
     import mitsuba as mi
 
@@ -432,9 +432,9 @@ def load_xml_scene(path: str | Path, params: dict | None = None, resolution=None
             el = ET.SubElement(film, "integer", {"name": name})
         el.tag = "integer"
         el.set("value", str(int(value)))
-    resolver = mi.Thread.thread().file_resolver()
-    resolver.prepend(str(path.parent.resolve()))
-    try:
-        return mi.load_string(ET.tostring(root, encoding="unicode"), **params)
-    finally:
-        resolver.remove(str(path.parent.resolve()))
+    for el in root.iter():  # the copy is loaded from a string: its relative file names are made absolute
+        v = el.get("value") if el.get("name") == "filename" or el.tag == "include" else None
+        v = el.get("filename") if el.tag == "include" else v
+        if v and "$" not in v and not Path(v).is_absolute():
+            el.set("filename" if el.tag == "include" else "value", str(path.parent.resolve() / v))
+    return mi.load_string(ET.tostring(root, encoding="unicode"), **params)
