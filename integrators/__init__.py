@@ -8,6 +8,11 @@ def register_integrators() -> None:
 
     import mitsuba as mi
 
+    from . import base
+
+    # the classes derive from the *current* variant's mi.SamplingIntegrator (through base.VolconeIntegrator):
+    # re-run base first, then each plugin module, so that a second variant gets its own classes
+    importlib.reload(base)
     for module, name, cls in (("gaussian_cone", "gaussian_cone", "GaussianConeIntegrator"),
                               ("cone_mc", "cone_mc", "ConeMCIntegrator"),
                               ("voxel_cone", "voxel_cone", "VoxelConeIntegrator"),
@@ -21,8 +26,6 @@ def register_integrators() -> None:
             if e.name == full:
                 continue
             raise
-        # the classes derive from the *current* variant's mi.SamplingIntegrator: re-run the module so
-        # that a second variant gets its own classes
         mod = importlib.reload(mod)
         klass = getattr(mod, cls)
         mi.register_integrator(name, lambda props, k=klass: k(props))
