@@ -357,3 +357,14 @@ def test_python_dash_m_and_the_console_script_agree(tmp_path):
     if script:
         r2 = subprocess.run([script, "render", "x", "--res", "-5"], capture_output=True, text=True, timeout=120)
         assert (r2.returncode, r2.stderr) == (r.returncode, r.stderr)
+
+
+def test_orbit_writes_a_gif_with_one_frame_per_view(capsys, tmp_path, small_config):
+    from PIL import Image
+
+    gif = tmp_path / "o.gif"
+    rc, out, err = run(capsys, "orbit", small_config, "--frames", 3, "--res", 6, 4, "--quiet", "-o", gif)
+    assert rc == 0, err
+    assert "3 frames at 6x4" in out and "frames/s" in out
+    with Image.open(gif) as im:
+        assert im.size == (6, 4) and im.n_frames == 3
