@@ -8,12 +8,14 @@ This module is re-run for every Mitsuba variant (:func:`volcone.integrators.regi
 """
 from __future__ import annotations
 
-import hashlib
 import math
 from typing import Callable
 
 import mitsuba as mi
-import numpy as np
+
+from .keys import content_key, plugin_key
+from .lighting import Lighting, read_scene
+from .scene_lighting import ambient_lobes, check_grid_alignment
 
 
 class Params:
@@ -59,14 +61,6 @@ class Params:
         return v
 
 
-def content_key(*parts) -> str:
-    """A hash of numpy arrays (by their bytes) and plain values (by repr): equal inputs, equal keys."""
-    h = hashlib.sha1()
-    for p in parts:
-        h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
-    return h.hexdigest()
-
-
 class VolconeIntegrator(mi.SamplingIntegrator):
     """Base of volcone's integrators: ``plugin`` names it in every message; ``cached(kind, key, build)``
     keeps one precomputed value per kind, rebuilt only when its content key changes, and counts the builds
@@ -106,9 +100,6 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
         emitters); the grid's alignment check and the phase function's decomposition into lobes are cached
         on their content."""
-        from .lighting import Lighting, plugin_key, read_scene
-        from .scene_lighting import ambient_lobes, check_grid_alignment
-
         read = read_scene(scene, self.plugin)
         grid = read.grid
         self.cached("alignment", content_key(grid.sigma_t, grid.box_min, grid.box_max),
@@ -126,4 +117,4 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         pass
 
 
-__all__ = ["Params", "VolconeIntegrator", "content_key"]
+__all__ = ["Params", "VolconeIntegrator"]

@@ -9,11 +9,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .base import content_key
 from .cone_kernels import DevicePyramid, DeviceTables
 from .gaussian_options import GaussianConeOptions
+from .keys import content_key, plugin_key
 from .light_cache import LightCache
-from .lighting import Lighting, plugin_key
+from .lighting import Lighting
 from .medium import Box, opaque
 from .occupancy import Occupancy
 from .pyramid import build_pyramid

@@ -21,7 +21,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .base import content_key
+from .keys import content_key, plugin_key
 from .medium import Box, opaque
 from .scene_lighting import AmbientLobes, MediumGrid, Sun, UnsupportedSceneError, medium_grid, scene_lights
 
@@ -39,14 +39,6 @@ def phase_value(medium, p, wi, wo, active):
     mei.p, mei.wi = p, wi
     mei.sh_frame = mi.Frame3f(wi)
     return medium.phase_function().eval_pdf(mi.PhaseFunctionContext(None), mei, wo, active)[0]
-
-
-def plugin_key(obj) -> str:
-    """Content key of a Mitsuba object (a phase function, an emitter): its description and the values of
-    every traversable parameter (never its id, which Python may reuse)."""
-    params = mi.traverse(obj)
-    values = [np.asarray(params[k]) for k in sorted(params.keys())]
-    return content_key(str(obj), sorted(params.keys()), *[np.ascontiguousarray(v) for v in values])
 
 
 @dataclass
@@ -171,5 +163,5 @@ class Lighting:
         return S
 
 
-__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "plugin_key", "Sun",
+__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "Sun",
            "AmbientLobes", "UnsupportedSceneError"]

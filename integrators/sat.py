@@ -17,7 +17,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .base import VolconeIntegrator, content_key
+from .base import VolconeIntegrator
+from .keys import content_key
 from .march import SHADE_AT, primary_radiance
 from .medium import TAU_OPAQUE
 from .scene_lighting import UnsupportedSceneError

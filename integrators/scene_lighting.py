@@ -95,6 +95,13 @@ def find_medium(scene, plugin: str = "volcone"):
     if shape.bsdf() is not None and shape.bsdf().class_name() not in ("NullBSDF", "Null"):
         raise UnsupportedSceneError(f"{plugin}: the medium's shape {shape.id()!r} has BSDF "
                                     f"{shape.bsdf().class_name()}; only `null` is supported")
+    # nothing is dropped silently: a floor or any other surface would be missing from the image
+    others = [s for s in scene.shapes() if s.interior_medium() is None]
+    if others:
+        names = ", ".join(f"{s.id() or '(unnamed)'!r} ({s.class_name()})" for s in others[:4])
+        raise UnsupportedSceneError(f"{plugin}: the scene has {len(others)} shape(s) besides the medium's box: "
+                                    f"{names}; surfaces are not supported yet: the scene may hold only the "
+                                    "medium's `cube` (null BSDF, interior medium); render surfaces with `volpath`")
     return shape, medium
 
 

@@ -7,7 +7,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .base import VolconeIntegrator, content_key
+from .base import VolconeIntegrator
+from .keys import content_key
 from .march import primary_radiance, read_march_params
 
 _PLUGIN = "voxel_cone"

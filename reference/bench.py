@@ -60,8 +60,8 @@ def _warm_seconds(scene, integ, spp, repeats=3, moving_camera=False):
     would: it follows the eye, while the shadow cache (light and medium only) is kept."""
     times = []
     for _ in range(repeats):
-        if moving_camera and hasattr(integ, "_caches"):
-            integ._caches.pop("ao_cache", None)
+        if moving_camera and hasattr(integ, "forget"):
+            integ.forget("ao_cache")
         times.append(_timed_render(scene, integ, spp)[1])
     return min(times)
 
@@ -120,9 +120,7 @@ def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARI
         integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
         img, first, compile_s = _timed_render(scene, integ, spp)
         warm = _warm_seconds(scene, integ, spp, moving_camera=bool(params.get("light_cache")))
-        mem = integ._caches["pyramid"][1][0].nbytes
-        if "light_cache_grid" in integ._caches:
-            mem += integ._caches["light_cache_grid"][1].nbytes
+        mem = integ.precompute_bytes()
         row = {"label": label, "params": params, "first_s": first, "compile_s": compile_s, "warm_s": warm,
                "rel_rmse": err(img), "precompute_bytes": mem, "cost_over_ea": warm / max(ea_s, 1e-9)}
         out["variants"].append(row)

@@ -264,7 +264,7 @@ XML_CASES = [
     ("integrator", "gaussian_cone", '<float name="termination" value="1.5"/>', ["termination=1.5", "accepted"]),
     ("integrator", "gaussian_cone", '<integer name="pyramid_resolution" value="1"/>', ["pyramid_resolution=1",
                                                                                         "accepted"]),
-    ("integrator", "gaussian_cone", '<integer name="sphere_cones" value="100"/>', ["sphere_cones=100", "2..64"]),
+    ("integrator", "gaussian_cone", '<integer name="sphere_cones" value="100"/>', ["sphere_cones=100", "[2, 64]"]),
     ("integrator", "gaussian_cone", '<float name="near_field" value="-1"/>', ["near_field=-1", "accepted"]),
     ("integrator", "gaussian_cone", '<float name="initial_step" value="-1"/>', ["initial_step=-1", "accepted"]),
     ("integrator", "gaussian_cone", '<float name="shadow_min_angle" value="90"/>', ["shadow_min_angle=90",

@@ -271,7 +271,7 @@ def test_scalar_variant():
     """sample_direction in scalar_rgb (run apart: one variant per process)."""
     code = textwrap.dedent("""
         import math, drjit as dr, mitsuba as mi, volcone
-        volcone.set_variant('scalar_rgb')
+        mi.set_variant('scalar_rgb'); volcone.register()  # the plugins run in scalar; the CLI asks for JIT
         from volcone.plugins.cone_light import attach_scene
         scene = mi.load_dict({'type': 'scene', 'b': {'type': 'sphere'}, 'l': {'type': 'cone_light',
                               'half_angle': 10.0, 'direction': [0, 0, -1], 'irradiance': 2.0}})

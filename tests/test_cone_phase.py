@@ -179,7 +179,7 @@ def test_scalar_variant():
     """sample / eval_pdf agree with the closed form in scalar_rgb (run apart: one variant per process)."""
     code = textwrap.dedent("""
         import math, drjit as dr, mitsuba as mi, volcone
-        volcone.set_variant('scalar_rgb')
+        mi.set_variant('scalar_rgb'); volcone.register()  # the plugins run in scalar; the CLI asks for JIT
         p = mi.load_dict({'type': 'cone_phase', 'half_angle': 20.0})
         mei = dr.zeros(mi.MediumInteraction3f)
         mei.wi = dr.normalize(mi.Vector3f(0.3, -0.2, 0.9))

@@ -29,9 +29,9 @@ def test_no_ao_cones_without_an_ambient_emitter():
     cfg = _small("bonsai")
     integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True})
     render_with(integ, config_scene(cfg.replace(lighting={"model": "shadow"})))
-    assert set(integ._caches["tables"][1].specs) == {"sun0"}
+    assert set(integ.precomputed("tables").specs) == {"sun0"}
     render_with(integ, config_scene(cfg.replace(lighting={"model": "ao"})))
-    assert set(integ._caches["tables"][1].specs) == {"ao"}
+    assert set(integ.precomputed("tables").specs) == {"ao"}
 
 
 def test_no_shadow_cone_where_the_phase_function_is_zero():
@@ -55,14 +55,15 @@ def test_precomputation_reused_until_its_inputs_change():
     integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True, "light_cache": 16})
     a = render_with(integ, scene)
     render_with(integ, scene)
-    assert integ.stats == {"pyramid": 1, "tables": 1, "shadow_cache": 1, "ao_cache": 1}
+    builds = ("pyramid", "tables", "shadow_cache", "ao_cache", "lobes", "alignment")
+    assert {k: integ.builds[k] for k in builds} == dict.fromkeys(builds, 1)
     # the camera moves: the shadow cache and the pyramid stay, the AO cache follows the eye
     params = mi.traverse(scene)
     key = [k for k in params.keys() if k.endswith("to_world") and "sensor" in k.lower()][0]
     params[key] = mi.ScalarTransform4f().look_at(origin=[150, 60, 80], target=[0, 0, 0], up=[0, 0, 1])
     params.update()
     b = render_with(integ, scene)
-    assert integ.stats == {"pyramid": 1, "tables": 1, "shadow_cache": 1, "ao_cache": 2}
+    assert {k: integ.builds[k] for k in builds} == {**dict.fromkeys(builds, 1), "ao_cache": 2}
     assert not np.allclose(a, b)
 
 

@@ -190,7 +190,7 @@ def test_scalar_variant_blendphase():
     import textwrap
 
     code = textwrap.dedent("""
-        import volcone; volcone.set_variant('scalar_rgb')
+        import mitsuba as mi, volcone; mi.set_variant('scalar_rgb'); volcone.register()
         import test_volpath_slab as T
         T.RES, T.SPP = 16, 256
         alpha, beta, w = 30.0, 5.0, 0.4

@@ -42,7 +42,7 @@ def test_level0_lookup_is_the_media_own_trilinear_lookup():
                                          "to_world": T().translate([-2.0, -2.5, -3.0]) @ T().scale([4.0, 5.0, 6.0])}}}})
     integ = mi.load_dict({"type": "voxel_cone", "mipmap": "extinction"})
     b = integ._prepare(scene)
-    np.testing.assert_array_equal(b.mip_levels[0], grid)
+    np.testing.assert_array_equal(b.mip.mip_levels[0], grid)
     p = rng.uniform([-2, -2.5, -3], [2, 2.5, 3], (500, 3)).astype(np.float32)
     pts = mi.Point3f(p[:, 0], p[:, 1], p[:, 2])
     mei = dr.zeros(mi.MediumInteraction3f, len(p))

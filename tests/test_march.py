@@ -1,0 +1,61 @@
+"""The marches of integrators/march.py against closed forms in a homogeneous medium."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+
+def _medium(sigma_t: float):
+    import mitsuba as mi
+
+    return mi.load_dict({"type": "homogeneous", "sigma_t": sigma_t, "albedo": 0.5})
+
+
+@pytest.mark.parametrize("sigma,length,kappa", [(0.7, 3.0, None), (5.0, 2.0, 0.5), (0.01, 10.0, 0.5)])
+def test_optical_depth_of_a_homogeneous_segment(sigma, length, kappa):
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.march import optical_depth
+    from volcone.integrators.medium import opaque
+
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1))
+    t, tau, _, found = optical_depth(_medium(sigma), ray, mi.Float(0.0), mi.Float(length), mi.Bool(True),
+                                     step=0.3, tau_max=1e4, kappa=None if kappa is None else opaque(kappa))
+    dr.eval(t, tau)
+    assert float(tau[0]) == pytest.approx(sigma * length, rel=1e-5)
+    assert float(t[0]) == pytest.approx(length, rel=1e-6) and not bool(found[0])
+
+
+@pytest.mark.parametrize("tau_star", [0.05, 0.9, 2.5])
+def test_optical_depth_stops_where_the_target_depth_is_reached(tau_star):
+    import mitsuba as mi
+
+    from volcone.integrators.march import optical_depth
+
+    sigma = 1.3
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1))
+    _, _, x, found = optical_depth(_medium(sigma), ray, mi.Float(0.0), mi.Float(10.0), mi.Bool(True), step=0.4,
+                                   tau_max=1e4, tau_star=mi.Float(tau_star))
+    assert bool(found[0])
+    assert float(x[0]) == pytest.approx(tau_star / sigma, rel=1e-4)
+
+
+def test_quantile_shading_is_the_single_scattering_integral():
+    """Constant inscattered radiance 1: L = albedo (1 - e^{-tau}) for any number of points."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.march import march_quantiles
+
+    sigma, length = 0.8, 2.0
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1))
+    for k in (1, 3):
+        L, T = march_quantiles(_medium(sigma), ray, mi.Float(0.0), mi.Float(length), mi.Bool(True),
+                               mi.Float(0.37), lambda p, wi, lit, k: mi.Color3f(1.0), n_points=k, step=0.25,
+                               termination=1e-6)
+        dr.eval(L, T)
+        assert float(T[0]) == pytest.approx(math.exp(-sigma * length), rel=1e-5)
+        assert np.array(L)[0, 0] == pytest.approx(0.5 * (1 - math.exp(-sigma * length)), rel=1e-5)
