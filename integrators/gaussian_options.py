@@ -50,10 +50,12 @@ class GaussianConeOptions:
 _SAMPLED = GaussianConeOptions()
 
 PRESETS = {
-    # METHOD.md 1.2-1.12 as published: opacity-space filtering of one world unit's opacity (the paper's
-    # transfer-function alpha is per unit length), isolated-Gaussian normalization, gap of 3 sigma_0 before
-    # the first sample (nothing sampled there), lighting at every primary step, no darkness knob.
-    "paper": replace(_SAMPLED, opacity_length="unit", amplitude="paper", r_sigma=2.0, analytic_first=True,
+    # METHOD.md 1.2-1.12 as published: opacity-space filtering, isolated-Gaussian normalization, gap of
+    # 3 sigma_0 before the first sample (nothing sampled there), lighting at every primary step, no darkness
+    # knob. The opacity filtered is that of one voxel: the paper's data have unit voxel spacing and its
+    # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
+    # (opacity_length="unit" keeps the per-world-unit variant).
+    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, analytic_first=True,
                      near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False,
                      max_step_depth=math.inf, shading="steps", shading_points=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's

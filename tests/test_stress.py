@@ -491,13 +491,10 @@ def _same_image(a, b, rel=3e-3, atol=0.01):
 
 
 @pytest.mark.parametrize("unit,model", [(1e-3, "ao"), (1e3, "shadow")])
-@pytest.mark.parametrize("preset", [pytest.param("paper", marks=pytest.mark.xfail(strict=True, reason=
-    "paper: the pyramid filters the opacity of one *world unit*, 1 - exp(-sigma_t), as the paper's TF alpha is "
-    "per unit length, so changing the units changes the image (measured mean: +13.4 % (AO) / +15.5 % "
-    "(shadow) at x1e-3, -5.7 % / -6.6 % at x1e3); the other presets filter the opacity of one base voxel")),
-    "improved", "sampled", "accurate"])
+@pytest.mark.parametrize("preset", PRESETS)
 def test_image_does_not_depend_on_the_units(preset, unit, model):
-    """Box x unit, extinction / unit, camera and clip planes x unit: the same image.
+    """Box x unit, extinction / unit, camera and clip planes x unit: the same image (every preset filters
+    the opacity of one base voxel; the paper's per-world-unit opacity is ``opacity_length=unit``).
 
     Measured mean change: improved <= 8.8e-4 (AO; its opacity pyramid is slightly unit dependent too),
     accurate <= 3e-7.
@@ -506,6 +503,16 @@ def test_image_does_not_depend_on_the_units(preset, unit, model):
     a = render_with(integrator(preset), grid_scene(sig, model=model, res=16), spp=4)
     b = render_with(integrator(preset), grid_scene(sig, model=model, res=16, unit=unit), spp=4)
     _same_image(a, b)
+
+
+@pytest.mark.parametrize("unit", [1e-3, 1e3])
+def test_per_unit_opacity_depends_on_the_units(unit):
+    """``opacity_length=unit`` (the paper's alpha per world unit) is kept as an option: it is unit dependent."""
+    sig = random_grid((5, 6, 7))
+    integ = {**integrator("paper"), "opacity_length": "unit"}
+    a = render_with(integ, grid_scene(sig, model="ao", res=16), spp=4)
+    b = render_with(integ, grid_scene(sig, model="ao", res=16, unit=unit), spp=4)
+    assert abs(b.mean() / a.mean() - 1) > 0.02, (a.mean(), b.mean())
 
 
 @pytest.mark.parametrize("preset", PRESETS)
