@@ -288,8 +288,8 @@ def _sigma_t(g: GridSetup, p, active):
 
 def _exit(box, p, d):
     """Distance from ``p`` (inside the box) along ``d`` to the box's edge."""
-    _, _, t1 = box.ray_intersect(mi.Ray3f(p, d))
-    return dr.maximum(t1, 0.0)
+    hit, _, t1 = box.ray_intersect(mi.Ray3f(p, d))
+    return dr.select(hit & (t1 > 0), t1, 0.0)  # a point on the box's face, leaving: no medium ahead
 
 
 def _dda_start(g: GridSetup, o, d, t0):

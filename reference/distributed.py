@@ -78,10 +78,10 @@ def _worker_scene(desc: Mapping) -> tuple:
         return _worker_scenes[tag]
     cfg = from_dict(desc["config"], desc["source"])
     res = tuple(desc["resolution"])
-    # Exactly volcone.render.reference_for's scene, so in-process and cluster batches are the same images.
+    # Exactly volcone.reference.harness.reference_for's scene, so in-process and cluster batches are the same images.
     scene_integ = gt._load_scene(
         lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
-        desc["hide_emitters"])
+        gt.integrator_dict(desc["hide_emitters"], desc.get("estimator", "volpath")))
     _worker_scenes[tag] = scene_integ
     while len(_worker_scenes) > _WORKER_SCENES_MAX:
         _worker_scenes.popitem(last=False)
@@ -90,7 +90,7 @@ def _worker_scene(desc: Mapping) -> tuple:
 
 def render_batch_task(desc: Mapping, index: int, seed: int, spp: int, drjit_threads: int | None = None) -> dict:
     """One batch on a worker: ``{"index", "image" (h, w, 3) float32, "seconds" (render only), "versions",
-    "worker" (host:pid)}``. ``desc``: ``{"config", "source", "resolution", "hide_emitters", "variant"}``."""
+    "worker" (host:pid)}``. ``desc``: ``{"config", "source", "resolution", "hide_emitters", "variant", "estimator"}``."""
     with _worker_lock:
         _prepare_worker(desc["variant"], drjit_threads)
         scene, integrator = _worker_scene(desc)
@@ -177,13 +177,13 @@ def _window(client, max_in_flight: int | None) -> int:
 
 
 def _merge_results(client, desc, drjit_threads, folder, doc, state, spp_per_batch, max_spp,
-                   target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar):
+                   target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar, noise_region="image"):
     """Submit batches from ``state.n`` on, merge them in index order, stop by the rules; return (state, reason)."""
     from distributed import as_completed
 
     t_start = time.perf_counter()
     n_max = -(-max_spp // spp_per_batch)
-    reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches)
+    reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region)
     futures: dict = {}            # future -> batch index, in flight
     early: dict[int, tuple] = {}  # batch index -> (image, seconds), waiting for its predecessors
     stream = as_completed()
@@ -213,10 +213,10 @@ def _merge_results(client, desc, drjit_threads, folder, doc, state, spp_per_batc
                 image, seconds = early.pop(state.n)
                 state = state.add(image, seconds)
                 merged += 1
-                reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches)
+                reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region)
             if merged:
                 gt._write_state(folder / gt.STATE_FILE, state)
-                rn = gt._state_rel_noise(state)
+                rn = gt._state_rel_noise(state, noise_region)
                 bar.set_postfix(spp=state.spp, rel_noise="n/a" if rn is None else f"{rn:.3g}",
                                 running=len(futures), refresh=False)
                 bar.update(merged)
@@ -250,7 +250,8 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
                                  scheduler: str | None = None, n_workers: int = 2, threads_per_worker: int = 1,
                                  progress: bool = True, seed_base: int = 0, hide_emitters: bool | None = None,
                                  max_in_flight: int | None = None,
-                                 connect_timeout_s: float = 30.0) -> gt.Reference:
+                                 connect_timeout_s: float = 30.0, estimator: str = "volpath",
+                                 noise_region: str = "image", committed=None) -> gt.Reference:
     """Render (or load, or continue) a config's volpath reference with its batches as Dask tasks.
 
     ==================  ====================================================================================
@@ -258,8 +259,8 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     ==================  ====================================================================================
     config_or_dict      A :class:`volcone.config.Config`, a config table (dict) or a config name/path.
     resolution          (width, height) in pixels (default: the config's camera resolution).
-    key_payload         The cache key's payload (default ``volcone.render.reference_payload(cfg, resolution)``,
-                        the one :func:`volcone.render.reference_for` uses).
+    key_payload         The cache key's payload (default ``harness.reference_payload(cfg, resolution)``, the one
+                        :func:`volcone.reference.harness.reference_for` uses).
     cache_root          Folder of the references (default :func:`groundtruth.default_cache_root`).
     spp_per_batch       Samples per pixel of one batch / task (default: the config's ``[reference]``). Key.
     max_spp             Stop once ``spp >= max_spp`` (default: the config's).
@@ -278,6 +279,9 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     hide_emitters       volpath's ``hide_emitters`` (default: the config's ``[lighting]``). Key.
     max_in_flight       Batches submitted ahead of the first unmerged one (default 2 x the cluster's threads).
     connect_timeout_s   Seconds to wait for the scheduler and its first worker.
+    estimator           ``"volpath"`` or ``"grid"`` (``volpath_grid``), as :func:`groundtruth.render_reference`. Key.
+    noise_region        ``"image"`` or ``"object"``: where ``target_rel_noise`` is measured.
+    committed           A folder of committed references, consulted when the cache has none of this key.
     ==================  ====================================================================================
 
     The defaults make the key equal to ``reference_for(cfg, resolution)``'s. A stored reference that
@@ -287,7 +291,7 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     import mitsuba as mi
 
     import volcone
-    from volcone.render import reference_payload
+    from .harness import reference_payload
 
     cfg = _as_config(config_or_dict)
     res = _check_resolution(tuple(resolution) if resolution is not None else tuple(cfg.camera["resolution"]))
@@ -299,6 +303,8 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     hide = bool(cfg.lighting["hide_emitters"]) if hide_emitters is None else bool(hide_emitters)
     try:
         gt._check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_s, seed_base)
+        gt._check_noise_region(noise_region)
+        gt.estimator_name(estimator)
     except ValueError as e:
         raise ValueError(str(e).replace("render_reference:", "render_reference_distributed:", 1)) from None
     for name, v, none_ok in (("n_workers", n_workers, False), ("threads_per_worker", threads_per_worker, False),
@@ -311,11 +317,15 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
     if mi.variant() is None:
         volcone.set_variant()
     payload = reference_payload(cfg, res) if key_payload is None else key_payload
-    doc = gt._key_document(payload, hide, spp_per_batch, seed_base)
-    key = gt.reference_key(payload, hide_emitters=hide, spp_per_batch=spp_per_batch, seed_base=seed_base)
+    doc = gt._key_document(payload, hide, spp_per_batch, seed_base, estimator)
+    key = gt.reference_key(payload, hide_emitters=hide, spp_per_batch=spp_per_batch, seed_base=seed_base,
+                           estimator=estimator)
     folder = (Path(cache_root) if cache_root is not None else gt.default_cache_root()) / key
+    rule = (max_spp, target_rel_noise, min_batches, noise_region)
 
-    hit = gt._cached_reference(folder, key, spp_per_batch, seed_base, max_spp, target_rel_noise, min_batches)
+    hit = gt._cached_reference(folder, key, spp_per_batch, seed_base, *rule)
+    if hit is None and not (folder / gt.STATE_FILE).is_file():
+        hit = gt._committed_reference(committed, key, *rule)
     if hit is not None:
         return hit
     folder.mkdir(parents=True, exist_ok=True)
@@ -326,24 +336,24 @@ def render_reference_distributed(config_or_dict, resolution=None, key_payload: M
             gt._discard(folder, f"{folder / gt.STATE_FILE}: sums have shape {state.shape} but the scene's film "
                                 f"renders {shape}; the key payload should describe the resolution")
             state = None
-        reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches)
+        reason = gt._stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region)
         if reason is None:  # batches to render: only now start or contact a cluster
             state = state or gt._empty_state(key, shape, spp_per_batch, seed_base)
             state, reason = _render_on_cluster(cfg, res, hide, folder, key, doc, state, spp_per_batch, max_spp,
                                                target_rel_noise, min_batches, max_time_s, scheduler, n_workers,
                                                threads_per_worker, progress, seed_base, max_in_flight,
-                                               connect_timeout_s)
+                                               connect_timeout_s, estimator, noise_region)
         return gt._finish(folder, state, doc, reason)
 
 
 def _render_on_cluster(cfg, res, hide, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise,
                        min_batches, max_time_s, scheduler, n_workers, threads_per_worker, progress, seed_base,
-                       max_in_flight, connect_timeout_s):
+                       max_in_flight, connect_timeout_s, estimator="volpath", noise_region="image"):
     import mitsuba as mi
     from tqdm.auto import tqdm
 
     desc = {"config": cfg.to_dict(), "source": cfg.source, "resolution": list(res), "hide_emitters": hide,
-            "variant": mi.variant()}
+            "variant": mi.variant(), "estimator": estimator}
     # Embedded workers share this machine's cores; remote workers keep Dr.Jit's default (all cores).
     drjit_threads = max(1, (os.cpu_count() or 1) // n_workers) if scheduler is None else None
     with _connect(scheduler, n_workers, threads_per_worker, connect_timeout_s) as client:
@@ -352,7 +362,8 @@ def _render_on_cluster(cfg, res, hide, folder, key, doc, state, spp_per_batch, m
                    desc=f"reference {key} on {where}", disable=not progress, leave=False)
         try:
             return _merge_results(client, desc, drjit_threads, folder, doc, state, spp_per_batch, max_spp,
-                                  target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar)
+                                  target_rel_noise, min_batches, max_time_s, max_in_flight, seed_base, bar,
+                                  noise_region)
         finally:
             bar.close()
 
@@ -386,4 +397,6 @@ def run_from_args(cfg, args, resolution) -> gt.Reference:
     return render_reference_distributed(
         cfg, tuple(resolution), spp_per_batch=getattr(args, "batch", None), max_spp=getattr(args, "spp", None),
         target_rel_noise=getattr(args, "noise", None), max_time_s=getattr(args, "max_time", None),
-        scheduler=scheduler, n_workers=2 if workers is None else workers, progress=not getattr(args, "quiet", False))
+        scheduler=scheduler, n_workers=2 if workers is None else workers, progress=not getattr(args, "quiet", False),
+        estimator=getattr(args, "estimator", "volpath"), noise_region=getattr(args, "noise_region", "image"),
+        committed=gt.committed_root())

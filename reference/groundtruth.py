@@ -26,6 +26,14 @@ Cache layout, ``<cache_root>/<key>/``:
                      Written last: it marks the EXR files as finished.
 ===================  =====================================================================================
 
+The estimator (``estimator``): ``"volpath"`` (Mitsuba's ``volpath``, ``max_depth = 2``: the ground truth of
+record) or ``"volpath_grid"`` (alias ``"grid"``: volcone's ``volpath_grid``, the same expectation with a
+majorant grid, 10-300x cheaper per unit of noise on the project's configs,
+``reference/results/estimators.md``). It is part of the key and recorded in ``meta.json``.
+
+Noise on the object: ``rel_noise_fg`` is ``rel_noise`` over the pixels whose mean (over RGB) is above 2 % of
+the image's 99th percentile (:func:`object_mask`); the stopping rule can use it (``noise_region="object"``).
+
 The key (:func:`reference_key`) hashes the caller's payload (scene config, resolution, ...) together
 with the integrator definition, ``spp_per_batch``, ``seed_base``, the Mitsuba / Dr.Jit / volcone versions
 and the variant: anything that changes the batch images. Changing ``spp_per_batch`` therefore starts a new
@@ -57,7 +65,9 @@ import numpy as np
 from ..images import _json_default  # numpy scalars/arrays and paths as JSON
 
 __all__ = ["Reference", "CacheError", "CacheWarning", "reference_key", "render_reference", "load_reference",
-           "integrator_dict", "default_cache_root", "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
+           "integrator_dict", "default_cache_root", "committed_root", "commit_reference", "list_references",
+           "object_mask", "rel_noise_object", "estimator_name", "ESTIMATORS",
+           "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
 
 STATE_FILE = "state.npz"
 MEAN_FILE = "mean.exr"
@@ -69,6 +79,11 @@ FORMAT_VERSION = 1
 #: ``mi.render`` seeds are 32-bit unsigned integers.
 MAX_SEED = 2**32 - 1
 _KEY_RE = re.compile(r"^[0-9a-f]{16}$")
+#: Accepted estimator names -> integrator plugin.
+ESTIMATORS = {"volpath": "volpath", "grid": "volpath_grid", "volpath_grid": "volpath_grid"}
+#: The object: pixels above this fraction of the 99th percentile of the mean (over RGB).
+OBJECT_THRESHOLD, OBJECT_PERCENTILE = 0.02, 99.0
+NOISE_REGIONS = ("image", "object")
 
 
 class CacheError(ValueError):
@@ -108,9 +123,17 @@ class Reference:
 
 # ---------------------------------------------------------------------------------------------- keys
 
-def integrator_dict(hide_emitters: bool = True) -> dict:
-    """The ``mi.load_dict`` description of the reference integrator (single scattering volpath)."""
-    return {"type": "volpath", "max_depth": 2, "hide_emitters": bool(hide_emitters)}
+def estimator_name(estimator: str) -> str:
+    """The integrator plugin of an estimator name (``volpath``, ``grid`` / ``volpath_grid``); ValueError else."""
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"reference estimator {estimator!r} is unknown; accepted: 'volpath' (Mitsuba's volpath, the "
+                         "ground truth of record) or 'grid' (volpath_grid: the same expectation, faster)")
+    return ESTIMATORS[estimator]
+
+
+def integrator_dict(hide_emitters: bool = True, estimator: str = "volpath") -> dict:
+    """The ``mi.load_dict`` description of the reference integrator (single scattering: ``max_depth = 2``)."""
+    return {"type": estimator_name(estimator), "max_depth": 2, "hide_emitters": bool(hide_emitters)}
 
 
 def _versions() -> dict:
@@ -153,15 +176,16 @@ def _canonical_json(obj: Any, what: str) -> str:
                          f"bool, None, numpy scalars/arrays, paths): {e}") from e
 
 
-def _key_document(payload: Mapping, hide_emitters: bool, spp_per_batch: int, seed_base: int) -> dict:
+def _key_document(payload: Mapping, hide_emitters: bool, spp_per_batch: int, seed_base: int,
+                  estimator: str = "volpath") -> dict:
     if not isinstance(payload, Mapping):
         raise ValueError(f"reference_key(payload): payload must be a dict, got {type(payload).__name__}")
-    return {"format": FORMAT_VERSION, "payload": dict(payload), "integrator": integrator_dict(hide_emitters),
+    return {"format": FORMAT_VERSION, "payload": dict(payload), "integrator": integrator_dict(hide_emitters, estimator),
             "spp_per_batch": int(spp_per_batch), "seed_base": int(seed_base), "versions": _versions()}
 
 
 def reference_key(payload: Mapping, *, hide_emitters: bool = True, spp_per_batch: int = 64,
-                  seed_base: int = 0) -> str:
+                  seed_base: int = 0, estimator: str = "volpath") -> str:
     """Stable 16-hex-digit key (sha256 of canonical JSON) of everything that changes the reference images.
 
     ``payload`` is the caller's description of the scene (config, resolution, camera, ...); added to it
@@ -169,7 +193,7 @@ def reference_key(payload: Mapping, *, hide_emitters: bool = True, spp_per_batch
     versions and the current variant. The keyword defaults equal :func:`render_reference`'s, so
     ``reference_key(p)`` is the folder name of ``render_reference(scene_fn, p)``.
     """
-    doc = _key_document(payload, hide_emitters, spp_per_batch, seed_base)
+    doc = _key_document(payload, hide_emitters, spp_per_batch, seed_base, estimator)
     return hashlib.sha256(_canonical_json(doc, "reference_key(payload)").encode("ascii")).hexdigest()[:16]
 
 
@@ -224,10 +248,25 @@ def _rel_noise(mean: np.ndarray, stderr: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(stderr * stderr)) / m)
 
 
-def _state_rel_noise(state: _State) -> float | None:
+def object_mask(mean: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the object, pixels whose mean over RGB exceeds 2 % of the image's 99th percentile."""
+    v = np.asarray(mean, np.float64).mean(axis=-1)
+    return v > OBJECT_THRESHOLD * np.percentile(v, OBJECT_PERCENTILE)
+
+
+def rel_noise_object(mean: np.ndarray, stderr: np.ndarray) -> float | None:
+    """:func:`_rel_noise` over the pixels of :func:`object_mask` (None while undefined)."""
+    m = object_mask(mean)
+    if not m.any():
+        return None
+    return _rel_noise(np.asarray(mean)[m], np.asarray(stderr)[m])
+
+
+def _state_rel_noise(state: _State, region: str = "image") -> float | None:
     if state.n < 2:
         return None
-    return _rel_noise(*_mean_stderr(state.total, state.total_sq, state.n))
+    mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
+    return rel_noise_object(mean, stderr) if region == "object" else _rel_noise(mean, stderr)
 
 
 def _write_state(path: Path, state: _State) -> None:
@@ -322,13 +361,13 @@ def _utc_now() -> str:
 
 
 def _make_meta(state: _State, doc: dict, rel_noise: float | None, mean_value: float, complete: bool,
-               stop_reason: str) -> dict:
+               stop_reason: str, rel_noise_fg: float | None = None) -> dict:
     return {
         "key": state.key, "complete": complete, "stop_reason": stop_reason,
         "spp": state.spp, "n_batches": state.n, "spp_per_batch": state.spp_per_batch,
         "seed_base": state.seed_base, "seeds": [state.seed_base, state.seed_base + state.n - 1],
-        "time_s": state.time_s, "rel_noise": rel_noise, "mean_value": mean_value,
-        "shape": list(state.shape), "integrator": doc["integrator"],
+        "time_s": state.time_s, "rel_noise": rel_noise, "rel_noise_fg": rel_noise_fg, "mean_value": mean_value,
+        "shape": list(state.shape), "integrator": doc["integrator"], "estimator": doc["integrator"]["type"],
         "payload": json.loads(json.dumps(doc["payload"], default=_json_default)),  # as given, not normalized
         "versions": doc["versions"], "format_version": FORMAT_VERSION,
         "created": state.created, "updated": _utc_now(),
@@ -339,7 +378,8 @@ def _write_outputs(folder: Path, state: _State, doc: dict, complete: bool, stop_
     from volcone.images import atomic_write, write_exr
 
     mean, stderr = _mean_stderr(state.total, state.total_sq, state.n)
-    meta = _make_meta(state, doc, _rel_noise(mean, stderr), float(np.mean(mean)), complete, stop_reason)
+    meta = _make_meta(state, doc, _rel_noise(mean, stderr), float(np.mean(mean)), complete, stop_reason,
+                      rel_noise_object(mean, stderr) if state.n >= 2 else None)
     mean32, stderr32 = mean.astype(np.float32), stderr.astype(np.float32)
     tag = {"key": state.key, "n_batches": state.n, "spp": state.spp}
     write_exr(folder / MEAN_FILE, mean32, {**tag, "image": "mean"})
@@ -397,14 +437,14 @@ def _film_shape(scene) -> tuple:
 
 
 def _stop_reason(state: _State | None, max_spp: int, target_rel_noise: float | None,
-                 min_batches: int) -> str | None:
+                 min_batches: int, noise_region: str = "image") -> str | None:
     """Which stopping rule ``state`` satisfies ("max_spp", "target_rel_noise") or None."""
     if state is None:
         return None
     if state.spp >= max_spp:
         return "max_spp"
     if target_rel_noise is not None and state.n >= min_batches:
-        rn = _state_rel_noise(state)
+        rn = _state_rel_noise(state, noise_region)
         if rn is not None and rn <= target_rel_noise:
             return "target_rel_noise"
     return None
@@ -435,8 +475,9 @@ def _check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_
 def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_root: str | os.PathLike | None = None,
                      spp_per_batch: int = 64, max_spp: int = 4096, target_rel_noise: float | None = None,
                      min_batches: int = 8, max_time_s: float | None = None, hide_emitters: bool = True,
-                     progress: bool = True, seed_base: int = 0) -> Reference:
-    """Render (or load, or continue) the single-scattering ``volpath`` reference of a scene.
+                     progress: bool = True, seed_base: int = 0, estimator: str = "volpath",
+                     noise_region: str = "image", committed: str | os.PathLike | None = None) -> Reference:
+    """Render (or load, or continue) the single-scattering (``max_depth = 2``) reference of a scene.
 
     ==================  ====================================================================================
     Parameter           Meaning
@@ -455,6 +496,11 @@ def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_ro
     progress            Show a tqdm bar (batches, spp, rel noise).
     seed_base           Batch ``i`` uses seed ``seed_base + i``; disjoint ranges give independent references.
                         Part of the key.
+    estimator           ``"volpath"`` or ``"grid"`` (``volpath_grid``): the integrator of the batches. Key.
+    noise_region        Where ``target_rel_noise`` is measured: ``"image"`` (all pixels) or ``"object"``
+                        (:func:`object_mask`).
+    committed           A folder of committed references (:func:`commit_reference`); one of this key that
+                        satisfies the stopping rule is returned when the cache has none.
     ==================  ====================================================================================
 
     A stored reference that already satisfies the stopping rule (possibly with more spp than asked) is
@@ -462,13 +508,17 @@ def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_ro
     is saved at once; an exception in a batch propagates and leaves the last saved state intact.
     """
     _check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_s, seed_base)
+    _check_noise_region(noise_region)
     spp_per_batch, max_spp, seed_base = int(spp_per_batch), int(max_spp), int(seed_base)
-    doc = _key_document(key_payload, hide_emitters, spp_per_batch, seed_base)
+    doc = _key_document(key_payload, hide_emitters, spp_per_batch, seed_base, estimator)
     key = reference_key(key_payload, hide_emitters=hide_emitters, spp_per_batch=spp_per_batch,
-                        seed_base=seed_base)
+                        seed_base=seed_base, estimator=estimator)
     folder = Path(cache_root) / key if cache_root is not None else default_cache_root() / key
+    rule = (max_spp, target_rel_noise, min_batches, noise_region)
 
-    hit = _cached_reference(folder, key, spp_per_batch, seed_base, max_spp, target_rel_noise, min_batches)
+    hit = _cached_reference(folder, key, spp_per_batch, seed_base, *rule)
+    if hit is None and not (folder / STATE_FILE).is_file():
+        hit = _committed_reference(committed, key, *rule)
     if hit is not None:
         return hit
     folder.mkdir(parents=True, exist_ok=True)
@@ -477,22 +527,28 @@ def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_ro
             stale.unlink(missing_ok=True)
         state = _load_or_discard(folder, key, spp_per_batch, seed_base)  # again: another process may have added
         return _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise,
-                       min_batches, max_time_s, hide_emitters, progress, seed_base)
+                       min_batches, max_time_s, progress, seed_base, noise_region)
+
+
+def _check_noise_region(noise_region) -> None:
+    if noise_region not in NOISE_REGIONS:
+        raise ValueError(f"render_reference: noise_region {noise_region!r}; accepted: 'image' (all pixels) or "
+                         "'object' (pixels above 2 % of the 99th percentile)")
 
 
 def _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_rel_noise, min_batches,
-            max_time_s, hide_emitters, progress, seed_base) -> Reference:
+            max_time_s, progress, seed_base, noise_region="image") -> Reference:
     """Render batches onto ``state`` until a stopping rule holds; save after each; write the outputs."""
     from tqdm.auto import tqdm
 
     t_start = time.perf_counter()
-    reason = _stop_reason(state, max_spp, target_rel_noise, min_batches)
+    reason = _stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region)
     scene = integrator = None
     bar = None
     try:
         while reason is None:
             if scene is None:
-                scene, integrator = _load_scene(scene_fn, hide_emitters)
+                scene, integrator = _load_scene(scene_fn, doc["integrator"])
                 shape = _film_shape(scene)
                 if state is not None and state.shape != shape:
                     _discard(folder, f"{folder / STATE_FILE}: sums have shape {state.shape} but the scene's "
@@ -514,10 +570,10 @@ def _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_re
                                    f"non-finite pixel values; {folder / STATE_FILE} left at {state.n} batches")
             state = state.add(image, seconds)
             _write_state(folder / STATE_FILE, state)
-            rn = _state_rel_noise(state)
+            rn = _state_rel_noise(state, noise_region)
             bar.update(1)
             bar.set_postfix(spp=state.spp, rel_noise="n/a" if rn is None else f"{rn:.3g}", refresh=False)
-            reason = _stop_reason(state, max_spp, target_rel_noise, min_batches)
+            reason = _stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region)
             if reason is None and max_time_s is not None and time.perf_counter() - t_start >= max_time_s:
                 reason = "max_time_s"
     finally:
@@ -527,12 +583,13 @@ def _extend(scene_fn, folder, key, doc, state, spp_per_batch, max_spp, target_re
 
 
 def _cached_reference(folder: Path, key: str, spp_per_batch: int, seed_base: int, max_spp: int,
-                      target_rel_noise: float | None, min_batches: int) -> Reference | None:
+                      target_rel_noise: float | None, min_batches: int,
+                      noise_region: str = "image") -> Reference | None:
     """Fast path, no lock and no writes: the finished entry in ``folder`` if it satisfies this request."""
     if not (folder / STATE_FILE).is_file():
         return None
     state = _load_or_discard(folder, key, spp_per_batch, seed_base)
-    if _stop_reason(state, max_spp, target_rel_noise, min_batches) is None:
+    if _stop_reason(state, max_spp, target_rel_noise, min_batches, noise_region) is None:
         return None
     meta = _outputs_current(folder, state, complete=True)
     if meta is None:
@@ -551,7 +608,8 @@ def _finish(folder: Path, state: _State, doc: dict, reason: str) -> Reference:
     return _write_outputs(folder, state, doc, complete, reason)
 
 
-def _load_scene(scene_fn, hide_emitters):
+def _load_scene(scene_fn, integrator: dict):
+    """(scene, integrator) of a batch render; ``integrator`` is the key's :func:`integrator_dict`."""
     import mitsuba as mi
 
     scene = scene_fn()
@@ -563,7 +621,7 @@ def _load_scene(scene_fn, hide_emitters):
         raise ValueError(f"render_reference: the scene's sampler is {sampler}; accepted: 'independent' (a "
                          "reference averages independent batches; volcone.scene.load_scene(..., "
                          "sampler='independent'))")
-    return scene, mi.load_dict(integrator_dict(hide_emitters))
+    return scene, mi.load_dict(dict(integrator))
 
 
 # ---------------------------------------------------------------------------------------------- load
@@ -601,3 +659,94 @@ def load_reference(path_or_key: str | os.PathLike, cache_root: str | os.PathLike
             raise CacheError(f"{f}: shape {img.shape}, {meta_path} says {meta['shape']}")
         images.append(img)
     return Reference(images[0], images[1], meta, p)
+
+
+# ----------------------------------------------------------------------------------------- committed
+
+def committed_root() -> Path:
+    """The repository's folder of committed references (``reference/references/<key>/``)."""
+    return Path(__file__).resolve().parent / "references"
+
+
+def _satisfies(meta: dict, max_spp: int, target_rel_noise: float | None, min_batches: int,
+               noise_region: str) -> bool:
+    if int(meta["spp"]) >= max_spp:
+        return True
+    noise = meta.get("rel_noise_fg") if noise_region == "object" else meta.get("rel_noise")
+    return (target_rel_noise is not None and int(meta["n_batches"]) >= min_batches and noise is not None
+            and noise <= target_rel_noise)
+
+
+def _committed_reference(committed, key: str, max_spp: int, target_rel_noise: float | None, min_batches: int,
+                         noise_region: str = "image") -> Reference | None:
+    """The committed reference of ``key`` if there is one and it satisfies the stopping rule."""
+    if committed is None or not (Path(committed) / key / META_FILE).is_file():
+        return None
+    ref = load_reference(Path(committed) / key)
+    return ref if _satisfies(ref.meta, max_spp, target_rel_noise, min_batches, noise_region) else None
+
+
+def _write_exr_half(path: Path, rgb: np.ndarray, tag: dict) -> None:
+    """A half-float RGB OpenEXR (Mitsuba's writer compresses it) with the JSON ``tag`` of :func:`write_exr`."""
+    import mitsuba as mi
+
+    from volcone.images import METADATA_ATTRIBUTE, atomic_write
+
+    bmp = mi.Bitmap(np.ascontiguousarray(rgb, np.float32), mi.Bitmap.PixelFormat.RGB)
+    bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float16, False)
+    bmp.metadata()[METADATA_ATTRIBUTE] = json.dumps(tag, sort_keys=True)
+    with atomic_write(path) as tmp:
+        bmp.write(str(tmp), mi.Bitmap.FileFormat.OpenEXR)
+
+
+def commit_reference(ref: Reference, root: str | os.PathLike | None = None) -> Path:
+    """Copy a finished reference into ``root/<key>/`` (default :func:`committed_root`) as the repository keeps
+    it: half-float ``mean.exr`` and ``stderr.exr`` (relative rounding 5e-4, far below a reference's noise) and
+    ``meta.json`` (no ``state.npz``: a committed reference is read, not continued). Returns the folder."""
+    from volcone.images import atomic_write
+
+    if not ref.complete:
+        raise ValueError(f"commit_reference: {ref.path} is not complete (stop reason "
+                         f"{ref.meta.get('stop_reason')!r}); finish it first")
+    folder = Path(root if root is not None else committed_root()) / ref.key
+    folder.mkdir(parents=True, exist_ok=True)
+    meta = dict(ref.meta)
+    if meta.get("rel_noise_fg") is None:
+        meta["rel_noise_fg"] = rel_noise_object(ref.mean, ref.stderr)
+    meta["stored_as"] = "float16"
+    tag = {"key": ref.key, "n_batches": meta["n_batches"], "spp": meta["spp"]}
+    _write_exr_half(folder / MEAN_FILE, ref.mean, {**tag, "image": "mean"})
+    _write_exr_half(folder / STDERR_FILE, ref.stderr, {**tag, "image": "stderr"})
+    with atomic_write(folder / META_FILE) as tmp:
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    return folder
+
+
+def list_references(roots: Mapping[str, str | os.PathLike] | None = None) -> list[dict]:
+    """One row per finished reference under ``roots`` ({label: folder}; default the cache and the committed
+    folder): ``config``, ``width``, ``height``, ``spp``, ``rel_noise_fg``, ``estimator``, and ``where``
+    (the label), ``complete``, ``time_s``, ``key``, ``path``. Unreadable folders are skipped."""
+    if roots is None:
+        roots = {"cache": default_cache_root(), "committed": committed_root()}
+    rows = []
+    for label, root in roots.items():
+        root = Path(root)
+        if not root.is_dir():
+            continue
+        for meta_path in sorted(root.glob(f"*/{META_FILE}")):
+            try:
+                meta = _read_meta(meta_path)
+                noise = meta.get("rel_noise_fg")
+                if noise is None and int(meta["n_batches"]) >= 2:  # written before the object noise existed
+                    ref = load_reference(meta_path.parent)
+                    noise = rel_noise_object(ref.mean, ref.stderr)
+            except CacheError:
+                continue
+            payload = meta.get("payload") or {}
+            h, w = meta["shape"][:2]
+            rows.append({"config": payload.get("name"), "width": w, "height": h, "spp": meta["spp"],
+                         "rel_noise_fg": noise,
+                         "estimator": meta.get("estimator") or (meta.get("integrator") or {}).get("type", "volpath"),
+                         "where": label, "complete": bool(meta["complete"]), "time_s": meta.get("time_s"),
+                         "key": meta["key"], "path": str(meta_path.parent)})
+    return rows

@@ -28,16 +28,19 @@ def reference_payload(cfg: Config, resolution) -> dict:
 
 
 def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None, target_rel_noise=None,
-                  max_time_s=None, progress=True, cache_root=None):
+                  max_time_s=None, progress=True, cache_root=None, estimator="volpath", noise_region="image"):
     """The cached volpath (max_depth=2) reference of ``cfg`` (rendered or continued as needed).
 
     ``resolution`` (W, H) defaults to the config's; the other limits default to its ``[reference]`` table.
-    Returns :class:`volcone.reference.groundtruth.Reference`.
+    ``estimator`` (``volpath`` or ``grid``) and ``noise_region`` (``image`` or ``object``) are
+    :func:`~volcone.reference.groundtruth.render_reference`'s; a committed reference of the same key
+    (``reference/references/``) is used when the cache has none. Returns
+    :class:`volcone.reference.groundtruth.Reference`.
     """
     from volcone.paths import cache_dir
     from volcone.scene import load_scene
 
-    from .groundtruth import render_reference
+    from .groundtruth import committed_root, render_reference
 
     res = tuple(resolution or cfg.camera["resolution"])
     r = cfg.reference
@@ -47,4 +50,5 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
         cache_root=cache_root or (cache_dir() / "reference"),
         spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],
         target_rel_noise=(target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)),
-        max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress)
+        max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress,
+        estimator=estimator, noise_region=noise_region, committed=committed_root())

@@ -317,3 +317,85 @@ def test_bad_arguments_and_quiet_mode(tmp_path, capsys):
     run(tmp_path, max_spp=8)
     out = capsys.readouterr()
     assert out.out == "" and out.err == ""
+
+
+# ------------------------------------------------------------------------------------ estimators, object noise
+
+def test_the_estimator_is_part_of_the_key_and_the_metadata(tmp_path):
+    p = payload(16)
+    assert gt.reference_key(p) == gt.reference_key(p, estimator="volpath")  # volpath caches stay valid
+    assert gt.reference_key(p, estimator="grid") == gt.reference_key(p, estimator="volpath_grid") != gt.reference_key(p)
+    ref, _ = run(tmp_path, estimator="grid", max_spp=8)
+    assert ref.meta["estimator"] == "volpath_grid" and ref.meta["integrator"]["type"] == "volpath_grid"
+    assert ref.path.name == gt.reference_key(p, spp_per_batch=4, estimator="grid")
+    with pytest.raises(ValueError, match="estimator 'mc' is unknown; accepted: 'volpath'"):
+        run(tmp_path, estimator="mc")
+
+
+def test_grid_and_volpath_references_agree(tmp_path):
+    """The two estimators' references of one scene: equal within their standard errors (image mean)."""
+    a, _ = run(tmp_path, estimator="volpath", max_spp=256, spp_per_batch=32)
+    b, _ = run(tmp_path, estimator="grid", max_spp=256, spp_per_batch=32)
+    se = np.sqrt(np.sum(a.stderr.astype(np.float64) ** 2) + np.sum(b.stderr.astype(np.float64) ** 2)) / a.mean.size
+    assert abs(float(np.mean(b.mean)) - float(np.mean(a.mean))) < 4 * se
+
+
+def test_object_noise_uses_the_pixels_of_the_object():
+    mean = np.zeros((10, 10, 3))
+    mean[:5] = 1.0
+    mean[5:, :1] = 0.01  # below 2 % of the 99th percentile: background
+    stderr = np.full_like(mean, 0.05)
+    assert gt.object_mask(mean).sum() == 50
+    assert gt.rel_noise_object(mean, stderr) == pytest.approx(0.05)
+    assert gt._rel_noise(mean, stderr) == pytest.approx(0.05 / mean.mean())
+
+
+def test_noise_on_the_object_stops_the_render(tmp_path):
+    ref, _ = run(tmp_path, res=16, max_spp=4096, target_rel_noise=0.05, noise_region="object", min_batches=2)
+    assert ref.meta["stop_reason"] == "target_rel_noise"
+    assert ref.meta["rel_noise_fg"] <= 0.05 < ref.meta["rel_noise"]  # the background dilutes the image noise
+    with pytest.raises(ValueError, match="noise_region 'all'"):
+        run(tmp_path, noise_region="all")
+
+
+def test_committed_references_are_listed_and_used(tmp_path):
+    ref, _ = run(tmp_path / "cache", estimator="grid", max_spp=16)
+    folder = gt.commit_reference(ref, tmp_path / "committed")
+    assert sorted(f.name for f in folder.iterdir()) == [gt.MEAN_FILE, gt.META_FILE, gt.STDERR_FILE]
+    back = gt.load_reference(folder)
+    np.testing.assert_allclose(back.mean, ref.mean, rtol=1e-3, atol=1e-6)  # half floats
+    assert back.meta["rel_noise_fg"] == pytest.approx(gt.rel_noise_object(ref.mean, ref.stderr))
+    # an empty cache takes the committed reference without rendering
+    hit = gt.render_reference(SceneFn(fail=True), payload(16), tmp_path / "empty", spp_per_batch=4, max_spp=16,
+                              progress=False, estimator="grid", committed=tmp_path / "committed")
+    assert hit.path == folder
+    rows = gt.list_references({"cache": tmp_path / "cache", "committed": tmp_path / "committed"})
+    assert [(r["where"], r["estimator"], r["width"], r["height"], r["spp"]) for r in rows] == \
+        [("cache", "volpath_grid", 16, 16, 16), ("committed", "volpath_grid", 16, 16, 16)]
+    assert rows[0]["rel_noise_fg"] == pytest.approx(rows[1]["rel_noise_fg"])
+    with pytest.raises(ValueError, match="not complete"):
+        gt.commit_reference(run(tmp_path / "cache2", max_spp=4096, max_time_s=0)[0], tmp_path / "committed")
+
+
+
+def test_cli_reference_estimator_and_list_json(tmp_path, monkeypatch, capsys):
+    """`volcone reference CONFIG --estimator grid` records its estimator; `--list --json` prints one object per
+    reference with the keys config, width, height, spp, rel_noise_fg, estimator."""
+    from test_bad_input import SMALL_TOML  # an 8x8 AO config of a 16x16x8 engine
+
+    from volcone.cli import main
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(gt, "committed_root", lambda: tmp_path / "committed")
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    for est in ("grid", "volpath"):
+        assert main(["reference", cfg, "--spp", "8", "--batch", "4", "--estimator", est, "--quiet"]) == 0
+    assert "volpath_grid reference 8x8, 8 spp" in capsys.readouterr().out
+    assert main(["reference", "--list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert sorted(r["estimator"] for r in rows) == ["volpath", "volpath_grid"]
+    for r in rows:
+        assert {"config", "width", "height", "spp", "rel_noise_fg", "estimator"} <= r.keys()
+        assert (r["config"], r["width"], r["height"], r["spp"]) == ("tiny", 8, 8, 8)
+    assert main(["reference"]) == 2  # neither a config nor --list

@@ -219,6 +219,22 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _list_references(as_json: bool) -> int:
+    """``volcone reference --list [--json]``: the cached and committed references."""
+    from .reference.groundtruth import list_references
+
+    rows = list_references()
+    keys = ("config", "width", "height", "spp", "rel_noise_fg", "estimator")
+    if as_json:
+        print(json.dumps([{**{k: r[k] for k in keys}, "where": r["where"], "path": r["path"]} for r in rows], indent=1))
+        return 0
+    for r in rows:
+        noise = "n/a" if r["rel_noise_fg"] is None else f"{r['rel_noise_fg']:.4f}"
+        print(f"{r['where']:9s} {str(r['config']):18s} {r['width']}x{r['height']} {r['spp']:6d} spp  noise on the "
+              f"object {noise}  {r['estimator']:12s} {r['path']}")
+    return 0
+
+
 def cmd_reference(args) -> int:
     _set_variant(args)
     from .config import load_config
@@ -226,18 +242,27 @@ def cmd_reference(args) -> int:
     from .reference.distributed import run_from_args, use_distributed
     from .reference.harness import reference_for
 
+    from .reference import groundtruth as gt
+
+    if args.list:
+        return _list_references(args.json)
+    if args.config is None:
+        raise CLIError("volcone reference: give a CONFIG (a name in configs/ or a path), or --list")
     cfg = load_config(args.config)
     res = tuple(args.res) if args.res else tuple(cfg.camera["resolution"])
     if use_distributed(args):
         ref = run_from_args(cfg, args, res)
     else:
         ref = reference_for(cfg, resolution=res, max_spp=args.spp, spp_per_batch=args.batch,
-                            target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet)
+                            target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet,
+                            estimator=args.estimator, noise_region=args.noise_region)
     m = ref.meta
-    noise = m.get("rel_noise")
-    noise_text = f"{noise:.4f}" if noise is not None else "n/a (one batch: the noise needs two or more)"
-    print(f"{cfg.name}: volpath reference {res[0]}x{res[1]}, {m['spp']} spp, rel. noise "
-          f"{noise_text}, {m['time_s']:.1f} s render time, complete={m['complete']} -> {ref.path}")
+    fmt = lambda v: f"{v:.4f}" if v is not None else "n/a (one batch: the noise needs two or more)"  # noqa: E731
+    print(f"{cfg.name}: {m.get('estimator', 'volpath')} reference {res[0]}x{res[1]}, {m['spp']} spp, rel. noise "
+          f"{fmt(m.get('rel_noise'))} (on the object {fmt(m.get('rel_noise_fg'))}), {m['time_s']:.1f} s render "
+          f"time, complete={m['complete']} -> {ref.path}")
+    if args.commit:
+        print(f"committed: {gt.commit_reference(ref)}")
     if args.output:
         out = Path(args.output).with_suffix(".exr")
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -394,10 +419,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("reference", help="render (or continue) the cached volpath ground truth of a config")
-    s.add_argument("config")
+    s.add_argument("config", nargs="?", default=None)
     add_resolution(s)
     s.add_argument("--spp", type=positive_int, default=None, help="stop at this many spp")
-    s.add_argument("--noise", type=positive_float, default=None, help="stop at this relative noise (RMS stderr / mean)")
+    s.add_argument("--noise", type=positive_float, default=None,
+                   help="stop at this relative noise (RMS stderr / mean) on the object (see --noise-on)")
+    s.add_argument("--noise-on", dest="noise_region", choices=("object", "image"), default="object",
+                   help="where --noise is measured: the object (pixels above 2 %% of the 99th percentile) or the image")
+    s.add_argument("--estimator", choices=("volpath", "grid"), default="grid",
+                   help="volpath (Mitsuba's, the ground truth of record) or grid (volpath_grid: the same expectation "
+                        "with a majorant grid, 10-300x faster per unit of noise; the default)")
+    s.add_argument("--list", action="store_true", help="list the cached and committed references and exit")
+    s.add_argument("--json", action="store_true", help="with --list: one JSON object per reference")
+    s.add_argument("--commit", action="store_true",
+                   help="copy the finished reference into reference/references/ (half-float EXR + meta.json)")
     s.add_argument("--batch", type=positive_int, default=None, help="spp per batch (default: the config's)")
     s.add_argument("--max-time", type=positive_float, default=None, help="stop this run after so many seconds (resumable)")
     s.add_argument("-o", "--output", default=None, help="also write mean (+ .stderr.exr, .png) here")
