@@ -46,7 +46,7 @@ def write_readme(rows: list[dict], out: Path) -> None:
              "default preset (`sampled`). Regenerate with `python3 -m volcone.reference.gallery`. Times are "
              "wall-clock seconds of each config's render, run one after the other in one process (scene set-up, the integrator's "
              "precomputation and kernel compilation included) on the machine that rendered them (2 CPU cores, "
-             "LLVM backend).", ""]
+             "LLVM backend, shared with other work while they ran: upper bounds).", ""]
     for r in rows:
         lines += [f"## {r['config']}", "", f"![{r['config']}]({r['config']}.png)", "",
                   f"{r['description']} Lighting model `{r['model']}`; {r['res']}x{r['res']} pixels, {r['spp']} spp, "
