@@ -426,9 +426,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop at this relative noise (RMS stderr / mean) on the object (see --noise-on)")
     s.add_argument("--noise-on", dest="noise_region", choices=("object", "image"), default="object",
                    help="where --noise is measured: the object (pixels above 2 %% of the 99th percentile) or the image")
-    s.add_argument("--estimator", choices=("volpath", "grid"), default="grid",
-                   help="volpath (Mitsuba's, the ground truth of record) or grid (volpath_grid: the same expectation "
-                        "with a majorant grid, 10-300x faster per unit of noise; the default)")
+    s.add_argument("--estimator", choices=("volpath", "grid"), default="volpath",
+                   help="volpath (Mitsuba's, the ground truth of record; the default until grid is validated) or "
+                        "grid (volpath_grid: the same expectation with a majorant grid, 14-126x faster per unit of "
+                        "noise; see reference/results/estimators.md)")
     s.add_argument("--list", action="store_true", help="list the cached and committed references and exit")
     s.add_argument("--json", action="store_true", help="with --list: one JSON object per reference")
     s.add_argument("--commit", action="store_true",
