@@ -27,7 +27,7 @@ def small_config(name: str):
 
 
 def reference(name: str, progress: bool = False):
-    from volcone.render import reference_for
+    from volcone.reference.harness import reference_for
 
     return reference_for(small_config(name), resolution=ACCURACY_RES, max_spp=REF_SPP, spp_per_batch=64,
                          progress=progress, cache_root=REF_ROOT)
