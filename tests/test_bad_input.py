@@ -504,13 +504,13 @@ def test_cli_bad_seed_and_unwritable_outputs_exit_2_without_a_traceback(capsys, 
 
 @pytest.mark.parametrize("flag", ["--spp", "--batch"])
 def test_cli_reference_zero_spp_is_refused(capsys, sandbox, monkeypatch, flag):
-    import volcone.render
+    import volcone.reference.harness
 
     def no_render(*a, **kw):
         raise AssertionError(f"reference_for was called with max_spp={kw.get('max_spp')}, "
                              f"spp_per_batch={kw.get('spp_per_batch')}")
 
-    monkeypatch.setattr(volcone.render, "reference_for", no_render)
+    monkeypatch.setattr(volcone.reference.harness, "reference_for", no_render)
     rc, out, err = run_cli(capsys, "reference", "tiny.toml", flag, "0")
     assert rc == 2 and flag in err
 
