@@ -18,6 +18,7 @@ from .gaussian_setup import GaussianConeSetup, prepare
 from .march import box_span, march_quantiles, march_steps
 from .medium import R2, opaque
 from .scene_lighting import UnsupportedSceneError
+from .surfaces import surface_setup
 
 
 class GaussianConeIntegrator(VolconeIntegrator):
@@ -170,11 +171,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
         """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's)."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
-        return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
+        return cone_transmittance(b.pyr, b.tables, kind, b.lighting.extinction, p, axis, max_dist, active, kappa,
                                   o.split_near_field, b.occ, sample)
 
-    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None):
-        """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption)."""
+    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None):
+        """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);
+        ``surfaces`` (a :class:`~.surfaces.SurfaceLighting`, or None) occlude every cone by a ray test."""
         if self.options.emission_absorption:
             return mi.Color3f(1.0)
         cache = b.cache
@@ -185,14 +187,21 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if cache is not None and "shadow" in cache.textures:
             shadow, slot = cache.lookup("shadow", p), {i: k for k, i in enumerate(b.cached_suns)}
             sun_T = lambda i: shadow[slot[i]] if i in slot else None  # noqa: E731
-        return b.lighting.inscattered(p, wi, active, lambda *a: self.cone_T(b, *a, sample=sample),
-                                      ambient=ambient, sun_T=sun_T)
+        cone_T = lambda *a: self.cone_T(b, *a, sample=sample)  # noqa: E731
+        if surfaces is not None:
+            cone_T = surfaces.occluding(cone_T, sample)
+        return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         o = self.options
         b = prepare(self, scene)
+        surf = surface_setup(self, scene, b)  # None without surfaces: the volume-only kernel is unchanged
         ray = mi.Ray3f(ray)
+        if surf is not None:
+            si = surf.first_hit(ray, active)
         active, t0, t1 = box_span(b.lighting.box, ray, active)
+        if surf is not None:  # the primary march ends at the first surface
+            t1 = dr.minimum(t1, si.t)
         if o.shading == "sampled":
             # one stratification offset per pixel sample; the cones' 2D sample follows the R2 sequence over
             # the points of one pixel sample
@@ -201,18 +210,24 @@ class GaussianConeIntegrator(VolconeIntegrator):
 
             def lit_at(p, wi, lit, k):
                 u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
-                return self.inscattered(b, p, wi, lit, u)
+                return self.inscattered(b, p, wi, lit, u, surf)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
             L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at, n_points=o.shading_points,
                                    step=b.step, termination=o.termination, kappa=kappa, occ=b.occ)
         else:
             L, T = march_steps(b.lighting.medium, ray, t0, t1, active, sampler,
-                               lambda p, wi, lit, _s: self.inscattered(b, p, wi, lit),
+                               lambda p, wi, lit, _s: self.inscattered(b, p, wi, lit, surfaces=surf),
                                step=b.step, termination=o.termination, max_step_depth=o.max_step_depth,
-                               shade_at="expected" if math.isfinite(o.max_step_depth) else "centre", occ=b.occ)
+                               shade_at="expected" if math.isfinite(o.max_step_depth) else "centre", occ=b.occ,
+                               ext=b.lighting.extinction)
+        if surf is not None:  # the surface's direct lighting, seen through the medium in front of it
+            hit = si.is_valid()
+            u_sky, u_cone = sampler.next_2d(hit), sampler.next_2d(hit) if o.cone_sampling else None
+            L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone)
         if b.lighting.env is not None and not o.hide_emitters:
-            L += dr.select(active, T, 1.0) * b.lighting.env_radiance(ray.d, mi.Bool(True))
+            bg = b.lighting.env_radiance(ray.d, mi.Bool(True))
+            L += dr.select(active, T, 1.0) * (bg if surf is None else dr.select(si.is_valid(), 0.0, bg))
         return L, mi.Bool(True), []
 
 

@@ -330,6 +330,18 @@ def _dda_cross(g: GridSetup, cross, idx, t_next, t_step, step, t_end, t1):
             cross & ((t_end >= t1) | ~inside))
 
 
+def _collision_t(t, tau, rate):
+    """Where the optical depth ``tau`` left is spent at ``rate`` (per world unit) from ``t``; inf where the
+    rate is 0 (an empty block: no collision, whatever ``tau``; a division would give -inf or NaN there)."""
+    return dr.select(rate > 0, t + tau / dr.select(rate > 0, rate, 1.0), dr.inf)
+
+
+def _spend(tau, rate, length):
+    """The optical depth left after ``length`` at ``rate`` without a collision; never negative (a rounding
+    below 0 made the next empty block's ``tau / 0`` a collision at -inf and the sample NaN)."""
+    return dr.maximum(tau - rate * length, 0.0)
+
+
 def _delta_track(g: GridSetup, sampler, o, d, t0, t1, active):
     """Free-flight sampling from ``t0`` to ``t1``: (real collision found, its t). Delta tracking per block."""
     idx, t_next, t_step, step = _dda_start(g, o, d, t0)
@@ -340,7 +352,7 @@ def _delta_track(g: GridSetup, sampler, o, d, t0, t1, active):
 
     def body(run, hit, t, tau, idx, t_next, sampler):
         maj, mnr, t_end = _segment(g, idx, t_next, t1, run)
-        t_c = t + tau / maj  # inf in an empty block
+        t_c = _collision_t(t, tau, maj)
         collide = run & (t_c < t_end)
         # tentative collision: real with probability sigma_t / majorant (always below the block's minimum)
         u = sampler.next_1d(collide) * maj
@@ -351,7 +363,7 @@ def _delta_track(g: GridSetup, sampler, o, d, t0, t1, active):
         tau = dr.select(collide, -dr.log(1.0 - sampler.next_1d(collide & ~real)), tau)
         # no collision in this block: move on, spending the block's optical depth
         cross = run & ~collide
-        tau = dr.select(cross, tau - maj * (t_end - t), tau)
+        tau = dr.select(cross, _spend(tau, maj, t_end - t), tau)
         t = dr.select(cross, t_end, t)
         idx, t_next, done = _dda_cross(g, cross, idx, t_next, t_step, step, t_end, t1)
         run &= ~real & ~done
@@ -378,7 +390,7 @@ def _ratio_track(g: GridSetup, sampler, o, d, t1, active):
     def body(run, T, t, tau, idx, t_next, sampler):
         maj, mnr, t_end = _segment(g, idx, t_next, t1, run)
         res = maj - mnr
-        t_c = t + tau / res
+        t_c = _collision_t(t, tau, res)
         collide = run & (t_c < t_end)
         t_new = dr.select(collide, t_c, t_end)
         T *= dr.exp(-mnr * (t_new - t))
@@ -388,7 +400,7 @@ def _ratio_track(g: GridSetup, sampler, o, d, t1, active):
         roulette = run & (T < _RR_BELOW)
         survive = sampler.next_1d(roulette) < _RR_SURVIVE
         T = dr.select(roulette, dr.select(survive, T / _RR_SURVIVE, 0.0), T)
-        tau = dr.select(collide, -dr.log(1.0 - sampler.next_1d(collide)), tau - res * (t_new - t))
+        tau = dr.select(collide, -dr.log(1.0 - sampler.next_1d(collide)), _spend(tau, res, t_new - t))
         idx, t_next, done = _dda_cross(g, run & ~collide, idx, t_next, t_step, step, t_end, t1)
         run &= (T > 0) & ~done
         return run, T, t_new, tau, idx, t_next, sampler

@@ -82,6 +82,35 @@ def test_slab_ao_closed_form(sigma_t, hide):
     assert abs(got - want) < 4 * se + 1e-4 * want, (got, want, se)
 
 
+def test_trackers_finite_next_to_empty_blocks():
+    """Regression (NaN samples on synthetic_bars, vis_male_moderate): leaving a block without a collision, the
+    optical depth left, tau - rate x length, can round below 0; the next empty block's tau / 0 was then a
+    collision at -inf (a NaN transmittance, a lost or NaN scattering point). Blocks of a majorant far above the
+    medium (many tentative collisions, far along the ray: large rounding) alternate with empty ones, where both
+    trackers skip the medium: the expectations are exp(-sigma_t x the non-empty length) and 1 minus it."""
+    import drjit as dr
+
+    from volcone.integrators.volpath_grid import GridSetup, _delta_track, _ratio_track
+
+    nb, maj, sigma_t, n = 1024, 64.0, 2.0**-10, 4000  # 1 - sigma_t / maj exact in float32: no rounding drift
+    bounds = np.zeros(nb, np.float32)
+    bounds[::2] = maj
+    g = GridSetup(medium=mi.load_dict({"type": "homogeneous", "sigma_t": sigma_t, "albedo": 0.5}),
+                  box_min=(0.0, 0.0, 0.0), box_max=(float(nb), 1.0, 1.0), block_world=(1.0, 1.0, 1.0),
+                  n_blocks=(nb, 1, 1), majorant=mi.Float(bounds), minorant=mi.Float(np.zeros(nb, np.float32)),
+                  env=None, max_optical_depth=maj * nb)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(0, n)
+    o, d = mi.Point3f(0.0, 0.5, 0.5) + dr.zeros(mi.Vector3f, n), mi.Vector3f(1.0, 0.0, 0.0)
+    want = math.exp(-sigma_t * nb / 2)
+    tr = np.array(_ratio_track(g, sampler, o, d, mi.Float(nb), mi.Bool(True)))
+    assert np.all(np.isfinite(tr)), np.sum(~np.isfinite(tr))
+    assert abs(tr.mean() - want) < 4 * tr.std() / math.sqrt(n) + 1e-4, (tr.mean(), want)
+    hit, t = (np.array(x) for x in _delta_track(g, sampler, o, d, mi.Float(0.0), mi.Float(nb), mi.Bool(True)))
+    assert np.all(np.isfinite(t)) and np.all((t[hit] >= 0) & (t[hit] <= nb))
+    assert abs(hit.mean() - (1 - want)) < 4 * math.sqrt(want * (1 - want) / n), (hit.mean(), 1 - want)
+
+
 # ------------------------------------------------------------------------------ against volpath
 
 def _blob_grid(n=24, seed=2, peak=20.0):
