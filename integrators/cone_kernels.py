@@ -120,15 +120,22 @@ class DeviceTables:
         return self
 
 
-def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None):
+def near_field_depth(medium, p, axis, spec: TableSpec, max_dist, active, kappa=None, occ=None, box=None):
     """Optical depth of the medium's own (unfiltered) extinction on [0, min(near, max_dist)] of the axis.
 
     Simpson steps of at most spec.near / spec.n_near (:func:`.march.optical_depth`); with `kappa`, also of
     at most kappa / sigma_t, so that the thin dense layer around the apex (where the light scattered) is
     resolved; with an occupancy grid `occ`, empty blocks are leapt over (a thin shadow cone's near field is
-    most of its length). The march stops once the depth reaches TAU_OPAQUE, as the Gaussian samples do."""
+    most of its length). The march stops once the depth reaches TAU_OPAQUE, as the Gaussian samples do.
+    With ``box`` (a cone from outside the medium's box, e.g. from a floor) it runs only where the axis is
+    inside the box: a step across the box's face would miss part of a medium that is not zero there."""
     end = dr.minimum(max_dist, opaque(spec.near))
-    _, tau, _, _ = optical_depth(medium, mi.Ray3f(p, axis), mi.Float(0.0), end, active,
+    start = mi.Float(0.0)
+    if box is not None:
+        hit, t_in, t_out = box.bbox().ray_intersect(mi.Ray3f(p, axis))
+        start = dr.select(hit, dr.maximum(t_in, 0.0), end)
+        end = dr.select(hit, dr.minimum(end, t_out), end)
+    _, tau, _, _ = optical_depth(medium, mi.Ray3f(p, axis), start, end, active,
                                  step=opaque(spec.near / spec.n_near), tau_max=TAU_OPAQUE, kappa=kappa,
                                  probe_mid=False, occ=occ)
     return tau
@@ -161,7 +168,7 @@ def cell_directions(frame, theta, n, u, rotation):
 
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
-                       kappa=None, split_near=False, occ=None, sample=None):
+                       kappa=None, split_near=False, occ=None, sample=None, outside=False):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
@@ -170,7 +177,8 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     (:func:`cell_directions`) instead of its axis: the near field, where the medium is marched unfiltered,
     becomes an unbiased estimate of the cone's transmittance there (a homogeneous slab is then exact at
     any half-angle), and the fixed directions of the split, a bias of every pixel, turn into noise that
-    averages over the pixel's samples."""
+    averages over the pixel's samples. ``outside``: the apex may lie outside the box (a surface point);
+    the near field then runs only inside the box (:func:`near_field_depth`)."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
@@ -191,7 +199,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     def near_depth(d):
         """The near field along d, to the box edge or the cone's length."""
         dist = dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length))
-        return near_field_depth(medium, p, d, t, dist, active, kappa, occ)
+        return near_field_depth(medium, p, d, t, dist, active, kappa, occ, pyr.box if outside else None)
 
     def run(j0, j1, dirs, acc, last, prev):
         j_end = dr.opaque(mi.UInt32, j1)
@@ -231,7 +239,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     if t.n_near == 0:
         tau0 = zero
     elif sample is None:
-        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ)
+        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ, pyr.box if outside else None)
     else:
         tau0 = near_depth(cell_directions(frame, theta, 1, sample, rotation)[0])
     acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))

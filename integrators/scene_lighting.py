@@ -67,6 +67,8 @@ class AmbientLobes:
 
 
 SUPPORTED_EMITTERS = ("constant", "envmap", "directional", "cone_light")
+#: the plugins that render opaque surfaces beside the medium (every other one refuses them by name)
+RENDERS_SURFACES = ("gaussian_cone",)
 
 
 def _plugin_name(obj) -> str:
@@ -95,13 +97,15 @@ def find_medium(scene, plugin: str = "volcone"):
     if shape.bsdf() is not None and shape.bsdf().class_name() not in ("NullBSDF", "Null"):
         raise UnsupportedSceneError(f"{plugin}: the medium's shape {shape.id()!r} has BSDF "
                                     f"{shape.bsdf().class_name()}; only `null` is supported")
-    # nothing is dropped silently: a floor or any other surface would be missing from the image
+    # nothing is dropped silently: a floor or any other surface would be missing from the image; the plugins
+    # of RENDERS_SURFACES check the surfaces themselves (integrators/surfaces.py)
     others = [s for s in scene.shapes() if s.interior_medium() is None]
-    if others:
+    if others and plugin not in RENDERS_SURFACES:
         names = ", ".join(f"{s.id() or '(unnamed)'!r} ({s.class_name()})" for s in others[:4])
         raise UnsupportedSceneError(f"{plugin}: the scene has {len(others)} shape(s) besides the medium's box: "
-                                    f"{names}; surfaces are not supported yet: the scene may hold only the "
-                                    "medium's `cube` (null BSDF, interior medium); render surfaces with `volpath`")
+                                    f"{names}; {plugin} does not render surfaces: the scene may hold only "
+                                    "the medium's `cube` (null BSDF, interior medium); render surfaces with "
+                                    f"{' or '.join(RENDERS_SURFACES)} or `volpath`")
     return shape, medium
 
 

@@ -6,6 +6,8 @@ import pytest
 from helpers import error_chain
 
 PEERS = ("gaussian_cone", "cone_mc", "voxel_cone", "sat", "slice_dos")
+#: the peers that do not render surfaces (gaussian_cone does: tests/test_surfaces.py)
+REFUSE_SURFACES = ("cone_mc", "voxel_cone", "sat", "slice_dos")
 
 
 def _scene_with(extra: dict):
@@ -19,7 +21,7 @@ def _scene_with(extra: dict):
                              "phase": {"type": "cone_phase", "half_angle": 20.0}}}, **extra})
 
 
-@pytest.mark.parametrize("plugin", PEERS)
+@pytest.mark.parametrize("plugin", REFUSE_SURFACES)
 def test_a_surface_beside_the_volume_is_refused_by_name(plugin):
     import mitsuba as mi
 

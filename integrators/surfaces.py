@@ -1,0 +1,262 @@
+"""Opaque surfaces beside the medium (a floor, a mesh, a cut plane): finding them, the camera ray's first hit,
+and their direct lighting through the medium with Gaussian cones.
+
+What ``volpath`` with ``max_depth=2`` computes for a surface point x with normal n seen from wo is direct
+lighting only (one bounce):
+
+    L(x, wo) = sum_suns E_s f(wo, l_s) cos(n, l_s) T(x, l_s) V(x, l_s)
+             + int_{H^2(n)} f(wo, w) cos(n, w) L_env(w) T(x, w) V(x, w) dw
+
+T the medium's transmittance, V the visibility of other surfaces. Here T toward a sun is the paper's
+Gaussian cone of the sun's angular radius from x, and the hemisphere integral is ``n_sky`` cones of equal
+cosine-weighted measure pi / n_sky (annuli of the projected unit disk, turned by a random angle and
+jittered in radius per pixel sample), each cone's T times L_env and the BSDF along its axis. The apex is
+the surface point, usually outside the medium's box: the cone's near field runs where its direction is
+inside the box, and its Gaussians see the box's filtered extinction (zero far from it). V is a hard
+ray test against the other surfaces (Mitsuba's own ``ray_test``) along a direction drawn inside the cone
+(the sun's disk, the sky cone's axis), so that a penumbra cast by a surface is sampled, not thresholded.
+The BSDF enters through ``eval`` toward the cone axis: exact for ``diffuse`` (f constant over the cone), an
+approximation for glossy BSDFs, whose lobe is then sampled at the sky cones' axes only.
+
+The medium's own cones (its AO, sphere and shadow cones from points in the volume) are occluded by the
+surfaces with the same hard ray test, along a direction drawn inside the cone when the cone is sampled
+(``cone_sampling``), else along its axis: :meth:`SurfaceLighting.occluding` wraps the integrator's cone_T.
+
+Supported: any Mitsuba shape (rectangle, disk, sphere, cube, obj, ply, ...) whose BSDF reflects only
+diffusely or glossily (``diffuse``, ``roughplastic``, ``roughconductor``, ``principled`` without
+transmission, ``twosided`` of these, ...). Refused by name: BSDFs with a delta lobe (``conductor``,
+``plastic``, ``dielectric``: a mirror image of the sky needs a second bounce), with transmission, ``null``
+(the shape would be invisible to volpath), shapes that emit, and exterior media.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .cone_kernels import DeviceTables, cell_directions, cone_transmittance
+from .keys import content_key, plugin_key
+from .medium import opaque
+from .scene_lighting import UnsupportedSceneError
+
+#: number of cones of the cosine-weighted hemisphere above a surface point (each pi / n of its measure)
+SKY_CONES = 12
+#: step of the azimuth from one sky annulus to the next (the golden angle, in turns): a Fibonacci spiral
+GOLDEN = 0.6180339887498949
+#: BSDF lobes a direct-lighting estimate toward cone axes cannot represent
+REFUSED_FLAGS = ("Null", "DeltaReflection", "DeltaTransmission", "DiffuseTransmission", "GlossyTransmission")
+SUPPORTED_TEXT = ("supported: any shape with a BSDF of diffuse or glossy reflection only (diffuse, roughplastic, "
+                  "roughconductor, principled without transmission, twosided of these)")
+
+
+def _name(shape) -> str:
+    return f"{shape.id() or '(unnamed)'!r} ({shape.class_name()})"
+
+
+def surface_shapes(scene, plugin: str) -> list:
+    """The scene's shapes besides the medium's (those without an interior medium), each checked: a BSDF that
+    reflects diffusely or glossily only, no emitter, no exterior medium. Refusals name the shape."""
+    out = []
+    refused = [getattr(mi.BSDFFlags, f) for f in REFUSED_FLAGS]
+    for s in scene.shapes():
+        if s.interior_medium() is not None:
+            continue
+        if s.is_emitter():
+            raise UnsupportedSceneError(f"{plugin}: shape {_name(s)} is an area emitter; supported emitters: "
+                                        "constant, envmap, directional, cone_light")
+        if s.exterior_medium() is not None:
+            raise UnsupportedSceneError(f"{plugin}: shape {_name(s)} has an exterior medium; only the medium's "
+                                        "cube may hold a medium (as its interior)")
+        bsdf = s.bsdf()
+        flags = int(bsdf.flags())
+        bad = [n for n, f in zip(REFUSED_FLAGS, refused) if flags & int(f)]
+        if bad:
+            raise UnsupportedSceneError(f"{plugin}: shape {_name(s)} has BSDF {bsdf.class_name()} with "
+                                        f"{', '.join(bad)} lobes, which direct lighting toward cone axes cannot "
+                                        f"shade; {SUPPORTED_TEXT}; render it with `volpath`")
+        out.append(s)
+    return out
+
+
+def sky_direction(k, n_cones: int, u):
+    """Direction (local frame, z = normal) of the k-th of ``n_cones`` sky cones: the k-th annulus of equal
+    area of the unit disk (r^2 in [k, k + 1] / n), lifted to the hemisphere (cosine-weighted), at the
+    jittered radius u[0] and the azimuth of a Fibonacci spiral turned by u[1]."""
+    kf = mi.Float(k)
+    r2 = (kf + u[0]) * opaque(1.0 / n_cones)
+    phi = (2 * math.pi) * (u[1] + kf * GOLDEN)
+    s, c = dr.sincos(phi)
+    r = dr.sqrt(r2)
+    return mi.Vector3f(r * c, r * s, dr.safe_sqrt(1 - r2))
+
+
+def in_cone(axis, half_angle_deg, sample):
+    """The direction of a cone that a visibility ray follows: with a 2D ``sample``, the one the sampled cone
+    marches its near field along (:func:`.cone_kernels.cell_directions`, the pattern turned by
+    2 pi sample[0]), else the axis."""
+    if sample is None or not half_angle_deg:
+        return axis
+    return cell_directions(mi.Frame3f(axis), math.radians(half_angle_deg), 1, sample, sample[0] * (2 * math.pi))[0]
+
+
+class SurfaceLighting:
+    """The surfaces of one scene on the device: their own scene (for ray tests, without the medium's cube),
+    the cones traced from a surface point, and their direct lighting. See the module docstring."""
+
+    def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
+                 sky_half_angle_deg: float, reach_max: float):
+        self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
+        self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
+        box = lighting.box
+        c = 0.5 * (np.array(box.min_xyz) + np.array(box.max_xyz))
+        self.centre = mi.Point3f(*(opaque(x) for x in c))
+        self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
+        self.reach_max = reach_max
+
+    # ------------------------------------------------------------ rays
+
+    def first_hit(self, ray, active):
+        """The camera ray's first surface (SurfaceInteraction3f; t = inf where none)."""
+        return self.scene.ray_intersect(ray, mi.RayFlags.All, mi.Bool(active))
+
+    def visible(self, origin_ray, active):
+        """True where the ray (to infinity) meets no surface."""
+        return ~self.scene.ray_test(origin_ray, mi.Bool(active))
+
+    def occluding(self, cone_T, sample=None):
+        """The medium's cone_T(kind, p, axis, half_angle_deg, max_dist, active) times the surfaces' hard
+        visibility along the cone (a direction drawn inside it with ``sample``, else its axis)."""
+        def T(kind, p, axis, half_angle_deg, max_dist, active):
+            t = cone_T(kind, p, axis, half_angle_deg, max_dist, active)
+            d = in_cone(axis, half_angle_deg, sample)
+            return dr.select(self.visible(mi.Ray3f(p, d), active), t, 0.0)
+        return T
+
+    def reach(self, p, axis, half_angle_deg, active):
+        """How far a cone from p must run to cover the medium's box: to the far side of the box's bounding
+        sphere if the cone meets that sphere, else 0 (world)."""
+        v = self.centre - p
+        dist = dr.norm(v)
+        R = opaque(self.radius)
+        cos_a = dr.dot(axis, v) / dr.maximum(dist, 1e-30)
+        lim = opaque(math.radians(half_angle_deg)) + dr.asin(dr.minimum(R / dr.maximum(dist, 1e-30), 1.0))
+        meets = (dist <= R) | (dr.acos(dr.clip(cos_a, -1.0, 1.0)) <= dr.minimum(lim, math.pi))
+        return dr.select(active & meets, dr.minimum(dist + R, opaque(self.reach_max)), 0.0)
+
+    # ------------------------------------------------------------ shading
+
+    def radiance(self, si, active, u, sample=None):
+        """Radiance leaving the surface point ``si`` toward the camera (``si.wi``): direct lighting by each
+        sun and by the environment, through the medium (cones) and the other surfaces (ray tests).
+
+        ``u``: a 2D uniform sample per lane (turns and jitters the sky cones); ``sample``: the cones' own 2D
+        sample (``cone_sampling``) or None."""
+        active = mi.Bool(active) & si.is_valid()
+        lt = self.lighting
+        bsdf, ctx = si.bsdf(), mi.BSDFContext()
+        L = mi.Color3f(0.0)
+        for i, s in enumerate(lt.suns):
+            d = mi.Vector3f(*(opaque(c) for c in s.to_light))
+            f = bsdf.eval(ctx, si, si.to_local(d), active)  # f cos, 0 below the surface
+            lit = active & (dr.max(f) > 0)
+            ha = self.sun_half_angles[i]
+            lit &= self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, sample)), lit)
+            T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
+            # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
+            E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
+            L += dr.select(lit, E * f * T, 0.0)
+        if lt.env is None:
+            return L
+        n = dr.select(si.wi.z < 0, -si.sh_frame.n, si.sh_frame.n)  # the side the camera sees
+        frame = mi.Frame3f(n)
+        n_cones = dr.opaque(mi.UInt32, self.n_sky)
+        w = opaque(math.pi / self.n_sky)
+
+        def cond(k, L):
+            return active & (k < n_cones)
+
+        def body(k, L):
+            d_loc = sky_direction(k, self.n_sky, u)
+            d = frame.to_world(d_loc)
+            f = bsdf.eval(ctx, si, si.to_local(d), active)
+            lit = active & (dr.max(f) > 0)
+            lit &= self.visible(si.spawn_ray(d), lit)
+            # the axis is a random direction of its cell: its near field needs no direction drawn in the cone
+            T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None)
+            f_over_cos = f / dr.maximum(d_loc.z, 1e-6)  # the cell's pi / n is cosine-weighted already
+            return k + 1, L + dr.select(lit, w * f_over_cos * lt.env_radiance(d, lit) * T, 0.0)
+
+        _, L = dr.while_loop((mi.UInt32(0), L), cond, body, labels=("k", "L"), label="sky_cones")
+        return L
+
+
+def _reach_max(surf_scene, lighting) -> float:
+    """Longest cone a surface point needs: from the farthest corner of the surfaces' bounds (cut to a
+    sphere of 4 box diagonals about the box: the cone's Gaussians are then wider than the box) to the far
+    side of the box's bounding sphere (world)."""
+    box = lighting.box
+    lo, hi = np.array(box.min_xyz), np.array(box.max_xyz)
+    c, R = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    bb = surf_scene.bbox()
+    corners = np.array([[x, y, z] for x in (bb.min[0], bb.max[0]) for y in (bb.min[1], bb.max[1])
+                        for z in (bb.min[2], bb.max[2])], float)
+    far = float(np.max(np.linalg.norm(corners - c, axis=1)))
+    return min(far, 8 * R) + R
+
+
+def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
+    """The :class:`SurfaceLighting` of ``scene`` for ``integ`` (a GaussianConeIntegrator) and its set-up
+    ``b``, or None where the scene holds no surface besides the medium's cube. The surfaces' own scene and
+    their cones' sample tables are cached on content."""
+    plugin, o = integ.plugin, integ.options
+    shapes = surface_shapes(scene, plugin)
+    if not shapes:
+        return None
+    if o.light_cache:
+        raise UnsupportedSceneError(f"{plugin}: light_cache={o.light_cache} with surfaces in the scene "
+                                    f"({', '.join(_name(s) for s in shapes[:4])}): the object-space caches do "
+                                    "not hold the surfaces' occlusion; use light_cache=0 (image space)")
+    lt = b.lighting
+    key = content_key(*[plugin_key(s) for s in shapes])
+    surf_scene = integ.cached("surface_scene", key,
+                              lambda: mi.load_dict({"type": "scene",
+                                                    **{f"surface_{i}": s for i, s in enumerate(shapes)}}))
+    reach_max = _reach_max(surf_scene, lt)
+    # the axes are jittered over their cells already: the cone only prefilters inside a cell, with half the
+    # half-angle of a cone of a cell's mean solid angle 2 pi / n (that full cone blurs the hemisphere's
+    # cosine weighting a second time: -5 % on the floor under a slab of optical depth 0.5, -1.4 % at half)
+    sky_ha = 0.5 * math.degrees(math.acos(1 - 1 / n_sky))
+    sun_ha = [max(s.half_angle_deg, o.shadow_min_angle) for s in lt.suns]
+    wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
+        [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)]
+    pyr, voxel = b.pyr, lt.voxel
+    table_key = content_key(key, wanted, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step, o.near_field,
+                            o.amplitude, o.analytic_first, o.near_step, o.r_sigma, o.near_min, voxel)
+
+    def build_tables():
+        t = DeviceTables()
+        for name, ha, split in wanted:
+            t.add(name, ha, split, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
+                  o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, o.r_sigma, o.near_min)
+        return t.upload()
+
+    tables = integ.cached("surface_tables", table_key, build_tables)
+    if o.emission_absorption:  # the benchmark floor: no lighting computation, surfaces lit unoccluded
+        def cone_T(kind, p, axis, max_dist, active, sample):
+            return mi.Float(1.0)
+    else:
+        kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
+
+        def cone_T(kind, p, axis, max_dist, active, sample):
+            # the apex is outside the box: the near field runs inside it only (Mitsuba's grids clamp their
+            # lookups to the edge voxels, volpath's medium is the cube's interior); no occupancy leaping,
+            # whose blocks are clamped to the box as well
+            return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
+                                      o.split_near_field, None, sample, outside=True)
+    return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
+                           sky_half_angle_deg=sky_ha, reach_max=reach_max)
+
+
+__all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]

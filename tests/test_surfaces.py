@@ -1,0 +1,184 @@
+"""gaussian_cone with opaque surfaces beside the medium: refusals, closed forms, volpath (max_depth 2)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from helpers import VOLPATH, error_chain, render_with
+from slab import centre_value, slab_dict
+
+
+def _T():
+    import mitsuba as mi
+
+    return mi.ScalarTransform4f
+
+
+def floor_scene(lights=("sky", "sun"), sigma=4.0, res=16, bsdf=None, extra=None, sun_half_angle=5.0, floor=True):
+    """A unit cube of medium (its core [-0.25, 0.25]^3 of extinction ``sigma``, an empty margin around it)
+    above a diffuse floor of albedo 0.5 at z = -0.7, seen obliquely; a sky of radiance 1 and/or a sun."""
+    import mitsuba as mi
+
+    T = _T()
+    g = np.zeros((16, 16, 16, 1), np.float32)
+    g[4:12, 4:12, 4:12] = sigma
+    d = {"type": "scene",
+         "sensor": {"type": "perspective", "fov": 45,
+                    "to_world": T().look_at(origin=[0, -3, 2.2], target=[0, 0, -0.4], up=[0, 0, 1]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                    "sampler": {"type": "independent", "sample_count": 4}},
+         "vol": {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().scale(0.5),
+                 "interior": {"type": "heterogeneous", "albedo": 0.8, "phase": {"type": "isotropic"},
+                              "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
+                                          "to_world": T().translate([-0.5, -0.5, -0.5])}}},
+         "floor": {"type": "rectangle", "bsdf": bsdf or {"type": "diffuse", "reflectance": 0.5},
+                   "to_world": T().translate([0, 0, -0.7]).scale(3)}}
+    if not floor:
+        del d["floor"]
+    if "sky" in lights:
+        d["sky"] = {"type": "constant", "radiance": 1.0}
+    if "sun" in lights:
+        d["sun"] = {"type": "cone_light", "direction": [0.5, -0.5, -0.7], "half_angle": sun_half_angle,
+                    "irradiance": 3.0}
+    d.update(extra or {})
+    return mi.load_dict(d)
+
+
+def box_pixels(scene, half=0.25):
+    """Pixels whose central ray meets the box [-half, half]^3 (0.25: the medium's core; the rest see the
+    floor only, or through the empty margin)."""
+    import mitsuba as mi
+
+    s = scene.sensors()[0]
+    w, h = s.film().size()
+    y, x = np.mgrid[0:h, 0:w]
+    ray, _ = s.sample_ray(0, 0, mi.Point2f(((x + 0.5) / w).ravel(), ((y + 0.5) / h).ravel()), mi.Point2f(0.5, 0.5))
+    hit, _, _ = mi.BoundingBox3f([-half] * 3, [half] * 3).ray_intersect(ray)
+    return np.array(hit).reshape(h, w)
+
+
+# ---------------------------------------------------------------- refusals
+
+
+@pytest.mark.parametrize("bsdf,word", [({"type": "conductor"}, "DeltaReflection"),
+                                       ({"type": "plastic"}, "DeltaReflection"),
+                                       ({"type": "dielectric"}, "DeltaTransmission"),
+                                       ({"type": "roughdielectric"}, "GlossyTransmission"),
+                                       ({"type": "null"}, "Null")])
+def test_a_bsdf_it_cannot_shade_is_refused_by_name(bsdf, word):
+    with pytest.raises(Exception) as e:
+        render_with("gaussian_cone", floor_scene(bsdf=bsdf), spp=1)
+    msg = error_chain(e.value)
+    assert "gaussian_cone: shape 'floor' (Rectangle) has BSDF" in msg and word in msg
+    assert "supported: any shape with a BSDF of diffuse or glossy reflection" in msg
+
+
+def test_light_cache_with_surfaces_is_refused():
+    with pytest.raises(Exception) as e:
+        render_with("gaussian_cone", floor_scene(), spp=1, light_cache=16)
+    assert "gaussian_cone: light_cache=16 with surfaces in the scene ('floor' (Rectangle))" in error_chain(e.value)
+
+
+def test_an_area_light_is_refused_by_name():
+    import mitsuba as mi
+
+    lamp = {"lamp": {"type": "rectangle", "emitter": {"type": "area"},
+                     "to_world": mi.ScalarTransform4f().translate([0, 0, 3])}}
+    with pytest.raises(Exception) as e:
+        render_with("gaussian_cone", floor_scene(extra=lamp), spp=1)
+    assert "gaussian_cone:" in error_chain(e.value) and "not supported" in error_chain(e.value)
+
+
+# ---------------------------------------------------------------- closed forms
+
+
+def test_unoccluded_diffuse_floor_under_a_constant_sky_is_albedo_times_radiance():
+    """An empty medium: the cosine-weighted cells' pi / n sum exactly to the hemisphere (diffuse is exact)."""
+    img = render_with("gaussian_cone", floor_scene(lights=("sky",), sigma=0.0), spp=4, hide_emitters=True)
+    np.testing.assert_allclose(img[4:], 0.5, rtol=2e-5)  # the lower 3/4 of the image: all floor
+
+
+def test_a_surface_that_occludes_nothing_changes_no_pixel():
+    """A small sphere behind the camera, outside every camera ray and every cone: the volume's image, to the
+    last bits (the volume-only kernel is unchanged; the surface's own samples are drawn after the march)."""
+    ball = {"floor": {"type": "sphere", "radius": 0.1, "center": [0, -40, 30], "bsdf": {"type": "diffuse"}}}
+    alone = render_with("gaussian_cone", floor_scene(floor=False), spp=4, seed=2)
+    beside = render_with("gaussian_cone", floor_scene(extra=ball), spp=4, seed=2)
+    assert alone.max() > 0
+    np.testing.assert_allclose(beside, alone, rtol=1e-6, atol=1e-7)
+
+
+def _floor_under_slab(sigma, light, half_angle=5.0, thickness=10.0):
+    """A purely absorbing slab |z| < thickness / 2 above a diffuse floor (albedo 0.5) 0.5 below it; the camera
+    sits between them, looking down: the floor's radiance is its direct lighting through the slab alone."""
+    import mitsuba as mi
+
+    T = _T()
+    lights = {"sky": {"type": "constant", "radiance": 1.0}} if light == "sky" else \
+        {"sun": {"type": "cone_light", "direction": [0, 0, -1], "half_angle": half_angle, "irradiance": 1.0}}
+    z = -thickness / 2
+    cam = {"type": "perspective", "fov": 2.0, "to_world": T().look_at(origin=[0, 0, z - 0.2], target=[0, 0, z - 5],
+                                                                       up=[0, 1, 0]),
+           "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}}
+    d = slab_dict(sigma, thickness, 0.0, {"type": "isotropic"}, lights, sensor=cam)
+    d["floor"] = {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
+                  "to_world": T().translate([0, 0, z - 0.5]).scale(300)}
+    return mi.load_dict(d)
+
+
+def _cos_weighted_T(tau, half_angle_rad):
+    """<e^{-tau / cos}> over the cosine-weighted cone of the given half-angle about the slab's normal."""
+    f = lambda t: math.cos(t) * math.sin(t) * math.exp(-tau / math.cos(t))  # noqa: E731
+    return integrate.quad(f, 0, half_angle_rad)[0] / (0.5 * math.sin(half_angle_rad) ** 2)
+
+
+@pytest.mark.parametrize("tau", [0.5, 2.0])
+@pytest.mark.parametrize("half_angle", [0.5, 5.0, 20.0])
+def test_floor_under_a_slab_toward_a_sun_against_closed_form(tau, half_angle):
+    """albedo / pi x E x <T> over the sun's disk (measured within 0.3 %: the near field runs inside the box)."""
+    got = centre_value(render_with("gaussian_cone", _floor_under_slab(tau / 10, "sun", half_angle), spp=64,
+                                   hide_emitters=True))
+    cf = 0.5 / math.pi * _cos_weighted_T(tau, math.radians(half_angle))
+    assert abs(got / cf - 1) < 0.01, (got, cf)
+
+
+@pytest.mark.parametrize("tau,tol", [(0.5, 0.025), (2.0, 0.01)])
+def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, tol):
+    """albedo x L x 2 E_3(tau), the slab's AO on the floor (measured -1.4 % at tau 0.5, +0.2 % at 2 with 12
+    sky cones; the cones' width blurs the hemisphere's cosine weighting)."""
+    got = centre_value(render_with("gaussian_cone", _floor_under_slab(tau / 10, "sky"), spp=64, hide_emitters=True))
+    cf = 0.5 * _cos_weighted_T(tau, math.pi / 2)
+    assert abs(got / cf - 1) < tol, (got, cf)
+
+
+# ---------------------------------------------------------------- volpath (max_depth 2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lights", [("sky",), ("sun",), ("sky", "sun")])
+def test_floor_and_volume_against_volpath(lights):
+    """The cube's soft shadow and AO on the floor, and the volume above it, against volpath (max_depth 2,
+    two renders of 1024 spp: their difference gives the reference's noise). Measured at 16x16: the floor's
+    mean within 0.2 %; its shadowed part's within 0.5 % under sky and sun, -2 to -3 % under the sun alone (the
+    penumbra's far side, where the cone's Gaussians take over from its near field: with the near field
+    over the whole cone, -0.4 %); the volume's within 1.5 %."""
+    scene = floor_scene(lights, res=16)
+    core = box_pixels(scene)
+    r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
+    ref = 0.5 * (r1 + r2)
+    ours = render_with("gaussian_cone", scene, spp=256, hide_emitters=True)
+    floor = ~box_pixels(scene, 0.3)  # a margin around the core: its pixels' footprints hold both
+    floor[:4] = False  # the floor's far edge: partly covered pixels
+    lit = np.percentile(ref[floor].mean(-1), 90)
+    shadow = floor & (ref.mean(-1) < 0.95 * lit)  # the cube's shadow and AO on the floor (umbra and penumbra)
+    assert shadow.sum() >= 8
+    for name, m in (("floor", floor), ("shadow", shadow), ("volume", core)):
+        R, O = ref[m], ours[m]
+        noise = np.abs(r1[m] - r2[m]).mean() / 2  # about the mean absolute error of the averaged reference
+        bias, mae = O.mean() / R.mean() - 1, np.abs(O - R).mean()
+        print(f"{lights} {name}: mean {bias:+.4f}, MAE {mae / R.mean():.4f} (reference noise {noise / R.mean():.4f})")
+        tol = {"floor": 0.01, "shadow": 0.04, "volume": 0.03}[name]
+        assert abs(bias) < tol and mae < 1.5 * noise + tol * R.mean()
