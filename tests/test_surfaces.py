@@ -182,3 +182,35 @@ def test_floor_and_volume_against_volpath(lights):
         print(f"{lights} {name}: mean {bias:+.4f}, MAE {mae / R.mean():.4f} (reference noise {noise / R.mean():.4f})")
         tol = {"floor": 0.01, "shadow": 0.04, "volume": 0.03}[name]
         assert abs(bias) < tol and mae < 1.5 * noise + tol * R.mean()
+
+
+# ---------------------------------------------------------------- configs
+
+
+def test_floor_config_writes_the_floor_to_the_scene_and_its_xml(tmp_path):
+    """engine_floor: a rectangle under the box (normal = camera.up), in the dict and in the exported XML."""
+    from volcone.config import ConfigError, from_dict, load_config
+    from volcone.scene import scene_dict, write_scene_xml
+
+    cfg = load_config("engine_floor").replace(volume={"downsample": 8})
+    floor = scene_dict(cfg, resolution=(8, 8))["floor"]
+    assert floor["type"] == "rectangle" and floor["bsdf"]["reflectance"]["value"] == [0.6] * 3
+    text = write_scene_xml(cfg, tmp_path, resolution=(8, 8)).read_text()
+    assert '<shape type="rectangle" id="floor">' in text and '<bsdf type="diffuse" name="bsdf">' in text
+    with pytest.raises(ConfigError, match=r"\[surfaces\] mesh: expected the path of an .obj or .ply"):
+        from_dict({**cfg.to_dict(), "surfaces": {"mesh": "floor.stl"}}, "x.toml")
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['flor'\] in \[surfaces\]"):
+        from_dict({**cfg.to_dict(), "surfaces": {"flor": True}}, "x.toml")
+
+
+@pytest.mark.slow
+def test_engine_floor_against_volpath():
+    """The paper's engine (downsampled 4x) on its floor at 32x32: measured +0.4 % in the mean, mean absolute
+    error 2.8 % against volpath at 1024 spp (mostly the reference's noise)."""
+    from helpers import config_scene
+
+    scene = config_scene("engine_floor", res=32, volume={"downsample": 4}, camera={"sampler": "independent"})
+    ours = render_with("gaussian_cone", scene, spp=64, hide_emitters=True)
+    ref = render_with(VOLPATH, scene, spp=1024)
+    assert abs(ours.mean() / ref.mean() - 1) < 0.02
+    assert np.abs(ours - ref).mean() < 0.05 * ref.mean()

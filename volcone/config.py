@@ -32,6 +32,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                  "hide_emitters": True},
     "cone": {},  # passed through to the gaussian_cone integrator as XML parameters
     "reference": {"spp_per_batch": 64, "max_spp": 4096, "target_rel_noise": 0.0},
+    # opaque diffuse surfaces beside the medium (gaussian_cone and volpath render them): a floor under the
+    # box, normal to camera.up, `floor_gap` below it and `floor_size` wide (both x the box's largest side);
+    # a mesh (OBJ or PLY, world units, relative to the config's folder)
+    "surfaces": {"floor": False, "floor_gap": 0.05, "floor_size": 4.0, "floor_albedo": 0.5,
+                 "mesh": None, "mesh_albedo": 0.5},
 }
 # Mitsuba's samplers, for the renders of the approximations; volpath references always use "independent"
 SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
@@ -51,6 +56,7 @@ class Config:
     lighting: dict
     cone: dict
     reference: dict
+    surfaces: dict = field(default_factory=lambda: copy.deepcopy(DEFAULTS["surfaces"]))
     description: str = ""
     paper: dict = field(default_factory=dict)
     source: str = "<dict>"
@@ -189,6 +195,17 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     r["spp_per_batch"] = _check_int(w("reference", "spp_per_batch"), r["spp_per_batch"], 1, 1 << 16)
     r["max_spp"] = _check_int(w("reference", "max_spp"), r["max_spp"], 1, 1 << 24)
     r["target_rel_noise"] = _check_num(w("reference", "target_rel_noise"), r["target_rel_noise"], 0.0, 1.0)
+
+    su = tables["surfaces"]
+    if not isinstance(su["floor"], bool):
+        raise ConfigError(f"{w('surfaces', 'floor')}: expected true or false, got {su['floor']!r}")
+    su["floor_gap"] = _check_num(w("surfaces", "floor_gap"), su["floor_gap"], 0.0, 100.0)
+    su["floor_size"] = _check_num(w("surfaces", "floor_size"), su["floor_size"], 0.0, 1e4, lo_open=True)
+    for k in ("floor_albedo", "mesh_albedo"):
+        su[k] = _check_num(w("surfaces", k), su[k], 0.0, 1.0)
+    if su["mesh"] is not None and (not isinstance(su["mesh"], str) or
+                                   not su["mesh"].lower().endswith((".obj", ".ply"))):
+        raise ConfigError(f"{w('surfaces', 'mesh')}: expected the path of an .obj or .ply file, got {su['mesh']!r}")
 
     if not isinstance(d.get("paper", {}), dict):
         raise ConfigError(f"{source}: 'paper' must be a table, got {d['paper']!r}")

@@ -157,6 +157,33 @@ def _emitter_dicts(li: dict) -> dict:
     return em
 
 
+def surface_dicts(cfg: Config, world_size, up) -> dict:
+    """The config's ``[surfaces]`` as Mitsuba shapes: a diffuse ``rectangle`` floor under the box (normal
+    ``up``, ``floor_gap`` x the box's largest side below its lowest point along ``up``) and a diffuse mesh."""
+    import mitsuba as mi
+
+    su, out = cfg.surfaces, {}
+    size = max(float(x) for x in world_size)
+    if su["floor"]:
+        n = _normalize(up)
+        below = 0.5 * float(np.dot(np.abs(n), world_size)) + su["floor_gap"] * size
+        T = mi.ScalarTransform4d
+        # the rectangle's +z normal onto up, its centre `below` under the box's centre
+        frame = T().look_at(origin=(-below * n).tolist(), target=(-below * n + n).tolist(),
+                            up=[1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        out["floor"] = {"type": "rectangle", "to_world": frame @ T().scale([0.5 * su["floor_size"] * size] * 3),
+                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [su["floor_albedo"]] * 3}}}
+    if su["mesh"] is not None:
+        path = Path(su["mesh"])
+        if not path.is_absolute() and cfg.source not in ("<dict>", ""):
+            path = Path(cfg.source).parent / path
+        if not path.is_file():
+            raise ConfigError(f"{cfg.source}: [surfaces] mesh: no file {path}")
+        out["mesh"] = {"type": path.suffix.lower()[1:], "filename": str(path.resolve()),
+                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [su["mesh_albedo"]] * 3}}}
+    return out
+
+
 def integrator_dict(cfg: Config, integrator: str = "gaussian_cone", **params) -> dict:
     d = {"type": integrator, "hide_emitters": bool(cfg.lighting["hide_emitters"])}
     if integrator == "gaussian_cone":
@@ -196,6 +223,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
                                 "phase": _phase_dict(cfg.lighting)}},
     }
     scene.update(_emitter_dicts(cfg.lighting))
+    scene.update(surface_dicts(cfg, w, up))
     if integrator is not None:
         scene["integrator"] = integrator_dict(cfg, integrator)
     return scene
