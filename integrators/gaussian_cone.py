@@ -149,6 +149,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
     cannot represent with an error that names the plugin. Only what the scene needs is computed: no AO
     cones without an environment emitter, no shadow cone where the phase function is zero toward the light,
     no lighting where the extinction or the albedo is zero, no marching through empty blocks.
+
+    Opaque surfaces beside the medium (:mod:`.surfaces`: any shape whose BSDF reflects diffusely or
+    glossily only; delta, transmissive and ``null`` BSDFs are refused by name): the camera ray stops at the
+    first one, behind the medium in front of it; a surface point is lit directly, as volpath with
+    ``max_depth=2`` does, by each sun through a cone toward it and by the environment through 12 cones of a
+    cosine-weighted hemisphere, times the BSDF's ``eval`` toward each cone axis (exact for ``diffuse``, an
+    approximation for glossy BSDFs) and a hard ray test against the other surfaces. The surfaces occlude the
+    medium's own cones by the same ray test. Not with ``light_cache`` (refused).
     """
 
     plugin = "gaussian_cone"
