@@ -11,11 +11,14 @@ batches, per pixel: the mean and its standard error. Reported per config:
   times less time volpath_grid needs for the same noise;
 - ``z``: per-pixel ``(grid - volpath) / sqrt(se_grid^2 + se_volpath^2)``: its mean, standard deviation and the
   fraction beyond 3 (about 0.3 % for a t-distribution of many degrees of freedom; more with few batches);
-- ``mean_rel_diff`` and ``mean_rel_diff_se``: the image means' relative difference and its standard error,
-  the test for a global bias (a 1 % bias is detected where ``mean_rel_diff_se`` is below 0.25 %).
+- ``mean_rel_diff`` and ``mean_rel_diff_se``: the image means' relative difference and its standard error
+  from the per-pixel standard errors; ``mean_rel_diff_se_batch``: the same from the spread of each
+  estimator's per-batch image means (no assumption about pixels; with many batches the test for a global
+  bias: a 0.3 % bias shows at 3 standard errors where it is below 0.1 %), and ``mean_z`` = diff / it.
 
 ``python3 -m volcone.reference.estimators [CONFIG ...] --res 48 --spp 32 --batches 8`` writes
-``reference/results/estimators.{json,md}``.
+``reference/results/estimators.{json,md}``: one table per command line, a rerun of the same command
+replacing its own table.
 """
 from __future__ import annotations
 
@@ -63,9 +66,11 @@ def _stats(images: np.ndarray, spp: int, seconds: float) -> dict:
     m = float(mean.mean())
     rel_var_spp = float(var.mean() * spp / m**2) if m > 0 else math.nan
     us = seconds / (n * h * w * spp) * 1e6
+    batch_means = images.mean(axis=(1, 2, 3))
     return {"spp": spp * n, "seconds": seconds, "us_per_sample": us, "mean": m, "rel_var_spp": rel_var_spp,
             "efficiency": 1.0 / (rel_var_spp * us) if rel_var_spp > 0 else math.inf,
-            "_mean": mean, "_se": np.sqrt(var / n)}
+            "mean_se_batch": float(batch_means.std(ddof=1) / math.sqrt(n)),
+            "_mean": mean, "_se": np.sqrt(var / n), "_se_pixel": np.sqrt(images.mean(-1).var(0, ddof=1) / n)}
 
 
 def compare_config(cfg, res: int, spp: int, batches: int, grid_spp: int | None = None, **grid_params) -> dict:
@@ -82,13 +87,16 @@ def compare_config(cfg, res: int, spp: int, batches: int, grid_spp: int | None =
     se = np.sqrt(a["_se"] ** 2 + b["_se"] ** 2)
     ok = se > 0
     z = (a["_mean"] - b["_mean"])[ok] / se[ok]
-    npx = a["_mean"].size
-    # the image mean's standard error: pixels are independent, so the sum of their variances
-    mean_se = math.sqrt(float(np.sum(a["_se"] ** 2) + np.sum(b["_se"] ** 2))) / npx
+    # the image mean's standard error: pixels are independent, so the sum of their variances; the channels of
+    # a pixel are not (one path carries all three), so the variance per pixel is that of its channel mean
+    npx = a["_se_pixel"].size
+    mean_se = math.sqrt(float(np.sum(a["_se_pixel"] ** 2) + np.sum(b["_se_pixel"] ** 2))) / npx
     out["z"] = {"mean": float(z.mean()), "std": float(z.std()), "frac_above_3": float(np.mean(np.abs(z) > 3)),
                 "max_abs": float(np.abs(z).max()), "n": int(z.size), "dof": 2 * (batches - 1)}
     out["mean_rel_diff"] = (a["mean"] - b["mean"]) / b["mean"]
     out["mean_rel_diff_se"] = mean_se / b["mean"]
+    out["mean_rel_diff_se_batch"] = math.hypot(a["mean_se_batch"], b["mean_se_batch"]) / b["mean"]
+    out["mean_z"] = out["mean_rel_diff"] / out["mean_rel_diff_se_batch"]
     out["efficiency_ratio"] = a["efficiency"] / b["efficiency"]
     for k in ESTIMATORS:
         out[k] = {key: v for key, v in out[k].items() if not key.startswith("_")}
@@ -109,13 +117,14 @@ def optical_depth(cfg) -> float:
 
 def to_markdown(rows: list[dict]) -> str:
     lines = ["| config | max optical depth | volpath us/sample | grid us/sample | volpath rel. var x spp | "
-             "grid rel. var x spp | efficiency ratio | mean rel. diff (se) | z mean / std / >3 |",
+             "grid rel. var x spp | efficiency ratio | mean rel. diff (se; se of batch means) | z mean / std / >3 |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         v, g, z = r["volpath"], r["volpath_grid"], r["z"]
         lines.append(f"| {r['config']} | {r.get('optical_depth', float('nan')):.0f} | {v['us_per_sample']:.2f} | "
                      f"{g['us_per_sample']:.3f} | {v['rel_var_spp']:.3g} | {g['rel_var_spp']:.3g} | "
-                     f"{r['efficiency_ratio']:.1f} | {100 * r['mean_rel_diff']:+.2f} % ({100 * r['mean_rel_diff_se']:.2f} %) "
+                     f"{r['efficiency_ratio']:.1f} | {100 * r['mean_rel_diff']:+.2f} % ({100 * r['mean_rel_diff_se']:.2f} %; "
+                     f"{100 * r.get('mean_rel_diff_se_batch', math.nan):.2f} %) "
                      f"| {z['mean']:+.3f} / {z['std']:.3f} / {100 * z['frac_above_3']:.2f} % |")
     return "\n".join(lines) + "\n"
 
@@ -148,16 +157,24 @@ def main(argv=None) -> int:
         r["optical_depth"] = optical_depth(cfg)
         rows.append(r)
         print(to_markdown([r]).splitlines()[-1], flush=True)
-    doc = {"command": "python3 -m volcone.reference.estimators " + " ".join(argv), "args": vars(args),
-           "rows": rows}
+    run = {"command": "python3 -m volcone.reference.estimators " + " ".join(argv), "args": vars(args), "rows": rows}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    runs = [r for r in _read_runs(out.with_suffix(".json")) if r["command"] != run["command"]] + [run]
     with atomic_write(out.with_suffix(".json")) as tmp:
-        Path(tmp).write_text(json.dumps(doc, indent=2) + "\n")
+        Path(tmp).write_text(json.dumps({"runs": runs}, indent=2) + "\n")
     with atomic_write(out.with_suffix(".md")) as tmp:
-        Path(tmp).write_text(f"`{doc['command']}`\n\n" + to_markdown(rows))
+        Path(tmp).write_text("\n".join(f"`{r['command']}`\n\n" + to_markdown(r["rows"]) for r in runs))
     print(to_markdown(rows))
     return 0
+
+
+def _read_runs(path: Path) -> list[dict]:
+    """The runs already in a results file (one per command line); a file of the older one-run form is one."""
+    if not path.is_file():
+        return []
+    doc = json.loads(path.read_text())
+    return doc["runs"] if "runs" in doc else [doc]
 
 
 if __name__ == "__main__":

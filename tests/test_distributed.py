@@ -21,7 +21,7 @@ import dask  # noqa: E402
 from volcone.config import load_config  # noqa: E402
 from volcone.reference import distributed as dist  # noqa: E402
 from volcone.reference import groundtruth as gt  # noqa: E402
-from volcone.render import reference_for, reference_payload  # noqa: E402
+from volcone.reference.harness import reference_for, reference_payload  # noqa: E402
 from volcone.scene import load_scene  # noqa: E402
 
 RES = (16, 16)

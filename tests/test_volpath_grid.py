@@ -156,14 +156,17 @@ def _blob_scene(kind, res=12):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind,hide,spp", [("both", True, 512), ("envmap", False, 128)])
+@pytest.mark.parametrize("kind,hide,spp", [("both", True, 768), ("envmap", False, 128)])
 def test_matches_volpath(kind, hide, spp):
-    """Per-pixel z-scores of the means (both estimators' standard errors from 8 batches) and the image mean."""
+    """Per-pixel z-scores of the means (channel means; both estimators' standard errors from 8 batches) and the
+    image mean."""
     scene = _blob_scene(kind)
     ref = _render_batches(scene, mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": hide}), spp, 8,
                           seed0=100)
     got = _render_batches(scene, _grid(hide_emitters=hide), 4 * spp, 8)
     n = ref.shape[0]
+    # per pixel, the channel mean: pixels are independent, a pixel's channels are not (one path carries all)
+    ref, got = ref.mean(-1), got.mean(-1)
     m_r, m_g = ref.mean(0), got.mean(0)
     v_r, v_g = ref.var(0, ddof=1) / n, got.var(0, ddof=1) / n
     rel_se = math.sqrt(v_r.sum() + v_g.sum()) / m_r.size / m_r.mean()
