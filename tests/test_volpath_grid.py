@@ -180,6 +180,26 @@ def test_matches_volpath(kind, hide, spp):
     assert np.mean(np.abs(z) > 3.5) < 0.02
 
 
+@pytest.mark.slow
+def test_matches_volpath_on_a_real_config():
+    """engine_moderate (the Engine data set, a shadow from a cone_light; the config family whose 48x48 run
+    showed +0.67 %): the image means of 32 batches of each estimator, the standard error from the spread of
+    the batch means (no assumption about pixels or channels), with the power to see a 1 % bias."""
+    from volcone.config import load_config
+    from volcone.scene import load_scene
+
+    cfg = load_config("engine_moderate")
+    scene = load_scene(cfg, spp=1, resolution=(24, 24), integrator=None, sampler="independent")
+    hide = bool(cfg.lighting["hide_emitters"])
+    vol = _render_batches(scene, mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": hide}), 160, 32,
+                          seed0=100).mean(axis=(1, 2, 3))
+    grid = _render_batches(scene, _grid(hide_emitters=hide), 512, 32).mean(axis=(1, 2, 3))
+    rel_se = math.hypot(vol.std(ddof=1), grid.std(ddof=1)) / math.sqrt(32) / vol.mean()
+    print(f"engine_moderate: grid / volpath - 1 = {grid.mean() / vol.mean() - 1:+.4f} (standard error {rel_se:.4f})")
+    assert rel_se < POWER, rel_se
+    assert abs(grid.mean() / vol.mean() - 1) < 4 * rel_se, (grid.mean(), vol.mean(), rel_se)
+
+
 def test_cheaper_than_volpath_on_dense_blob():
     """Not a timing: volpath_grid's transmittance and scattering need fewer medium lookups than one global
     majorant; here the block bounds of the dense blob are on average far below its maximum."""
