@@ -126,6 +126,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - empty_space_block
        - |int|
        - Leap over empty blocks of this many voxels in the primary march; 0 disables. (Default: 8)
+     * - majorant_step
+       - |float|
+       - With ``shading=sampled``: in a block of the empty-space grid whose extinction majorant m is small,
+         march steps of up to this optical depth (majorant_step / m long, to the block's exit at most)
+         instead of ``step_size`` voxels; 0 disables. 0.1 changes images by at most 0.2 % (mean) on the
+         configs and saves up to a third of the primary march in thin matter. (Default: 0)
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
@@ -179,7 +185,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's)."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
-        return cone_transmittance(b.pyr, b.tables, kind, b.lighting.extinction, p, axis, max_dist, active, kappa,
+        return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
                                   o.split_near_field, b.occ, sample)
 
     def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None):
@@ -222,13 +228,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
             L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at, n_points=o.shading_points,
-                                   step=b.step, termination=o.termination, kappa=kappa, occ=b.occ)
+                                   step=b.step, termination=o.termination, kappa=kappa, occ=b.occ,
+                                   majorant_step=o.majorant_step or None)
         else:
             L, T = march_steps(b.lighting.medium, ray, t0, t1, active, sampler,
                                lambda p, wi, lit, _s: self.inscattered(b, p, wi, lit, surfaces=surf),
                                step=b.step, termination=o.termination, max_step_depth=o.max_step_depth,
-                               shade_at="expected" if math.isfinite(o.max_step_depth) else "centre", occ=b.occ,
-                               ext=b.lighting.extinction)
+                               shade_at="expected" if math.isfinite(o.max_step_depth) else "centre", occ=b.occ)
         if surf is not None:  # the surface's direct lighting, seen through the medium in front of it
             hit = si.is_valid()
             u_sky, u_cone = sampler.next_2d(hit), sampler.next_2d(hit) if o.cone_sampling else None

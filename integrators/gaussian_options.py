@@ -41,6 +41,7 @@ class GaussianConeOptions:
     shading: str = "sampled"
     shading_points: int = 2
     empty_space_block: int = 8
+    majorant_step: float = 0.0
     # object space, the benchmark floor, the background
     light_cache: int = 0
     emission_absorption: bool = False
@@ -112,6 +113,7 @@ _READERS = {
     "shading": ("choice", dict(allowed=("steps", "sampled"))),
     "shading_points": ("int", dict(lo=1, hi=256)),
     "empty_space_block": ("int", dict(lo=0, hi=256)),
+    "majorant_step": ("float", dict(lo=0.0, hi=4.0)),
     "light_cache": ("int", dict(lo=0, hi=1024)),
     "emission_absorption": ("bool", {}),
     "hide_emitters": ("bool", {}),

@@ -160,15 +160,18 @@ def read_march_params(obj, p, *, shade_at: str, max_step_depth: float | None = 0
 
 
 def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, probe_mid=True, occ=None,
-                  tau_star=None, tau0=None):
+                  tau_star=None, tau0=None, majorant_step=None):
     """March the optical depth from t0 (where it is tau0) toward t1; with tau_star, stop where it is reached.
 
     Simpson steps of ``step`` (world, a Float or a Python float) from t0, two extinction lookups a step (the
     end value is carried into the next): along a ray the trilinear extinction is a cubic inside a voxel,
     which the midpoint rule misses by a large fraction where a dense surface rises. With ``kappa`` a step
     is shortened so that its optical depth stays below kappa, probed at its start (and, with
-    ``probe_mid``, its middle); empty blocks of ``occ`` are leapt over by whole steps. The march stops once
-    the depth reaches ``tau_max``.
+    ``probe_mid``, its middle); empty blocks of ``occ`` are leapt over by whole steps. With
+    ``majorant_step`` (an optical depth), a step in a block of ``occ`` whose majorant m says that even a
+    step of length majorant_step / m gathers at most that depth runs that long (to the block's exit at
+    most): thin matter is marched by optical depth, not by voxels. The march stops once the depth reaches
+    ``tau_max``.
 
     Returns (t, tau, x, found): the start of the step in which tau_star is reached, the optical depth there,
     the point inside the step where it is reached (the extinction taken as the parabola through the step's
@@ -177,25 +180,42 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     h = step if isinstance(step, mi.Float) else opaque(step)
     h_min = 1e-3 * h
     tau_lim = opaque(tau_max)
+    maj_step = None if majorant_step is None else opaque(majorant_step)
 
-    def sig(t):
-        return extinction(medium, ray(t), active)
+    def sig(t, act=active):
+        return extinction(medium, ray(t), act)
 
     def cond(t, tau, s_a, x_t, done):
         return active & ~done & (t < t1) & (tau < tau_lim)
 
     def body(t, tau, s_a, x_t, done):
-        t_leap = leap(occ, ray, t, active, h)
+        h_t = h
         if occ is not None:
-            s_a = dr.select(t_leap > t, sig(t_leap), s_a)
+            m, t_exit = occ.block(ray, t, active)
+            empty = active & (m <= 0)
+            t_leap = dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t)
+            # inside an empty block (its majorant covers the trilinear reach past its faces) sigma_t is 0
+            s_a = dr.select(empty, 0.0, s_a)
             t = t_leap
-        seg = dr.maximum(dr.minimum(h, t1 - t), 0.0)
+            if majorant_step is not None:
+                h_t = dr.select(empty, h, dr.maximum(h, dr.minimum(t_exit - t, maj_step / dr.maximum(m, 1e-30))))
+        seg = dr.maximum(dr.minimum(h_t, t1 - t), 0.0)
+        # lookups the majorant makes unnecessary are masked off (exact: the step stays within the block's reach)
+        within = None if occ is None else active & (t + seg - t_exit <= occ.reach)
         if kappa is not None:
             seg = shorten(seg, kappa, s_a)
-            if probe_mid:
+            if probe_mid and within is None:
                 seg = shorten(seg, kappa, sig(t + 0.5 * seg))
+            elif probe_mid:  # s_t <= m: no shortening possible where m seg <= kappa
+                need = active & ~(within & (m * seg <= kappa))
+                seg = dr.select(need, shorten(seg, kappa, sig(t + 0.5 * seg, need)), seg)
             seg = dr.maximum(seg, dr.minimum(h_min, t1 - t))
-        s_m, s_b = sig(t + 0.5 * seg), sig(t + seg)
+        if within is None:
+            s_m, s_b = sig(t + 0.5 * seg), sig(t + seg)
+        else:
+            look = active & ~(empty & within)
+            s_m = dr.select(look, sig(t + 0.5 * seg, look), 0.0)
+            s_b = dr.select(look, sig(t + seg, look), 0.0)
         d_tau = seg * (s_a + 4 * s_m + s_b) / 6
         if tau_star is None:
             return t + seg, tau + d_tau, s_b, x_t, mi.Bool(False)
@@ -221,7 +241,7 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
 
 
 def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
-                    termination: float, kappa=None, occ=None):
+                    termination: float, kappa=None, occ=None, majorant_step=None):
     """``n_points`` lighting evaluations along the ray, at depths drawn from its scattering distribution.
 
     The ray's scattering distribution in [t0, t1] has the CDF (1 - T(t)) / (1 - T_tot); the K points sit at
@@ -232,7 +252,7 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     one stopped. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi per unit albedo at
     the k-th point. Returns (L (Color3f), T_tot (Float))."""
     tau_max = -math.log(max(termination, 1e-12))
-    march = dict(step=step, tau_max=tau_max, kappa=kappa, occ=occ)
+    march = dict(step=step, tau_max=tau_max, kappa=kappa, occ=occ, majorant_step=majorant_step)
     _, tau_tot, _, _ = optical_depth(medium, ray, t0, t1, active, **march)
     T_tot = dr.exp(-tau_tot)
     opacity = 1 - T_tot

@@ -1,4 +1,5 @@
-"""Empty-space leaping: a coarse grid of block maxima of the extinction, and the exit of an empty block."""
+"""A coarse grid of block maxima of the extinction (a majorant grid): empty-space leaping, and long steps
+where a block's majorant says the optical depth across it is small."""
 from __future__ import annotations
 
 import drjit as dr
@@ -33,13 +34,22 @@ class Occupancy:
         self.empty_fraction = float(np.mean(bm <= 0))
         self.data = mi.Float(bm.astype(np.float32).ravel())
         self.cell_dev = mi.Vector3f(*(opaque(c) for c in self.cell))
+        # how far past a block's faces its majorant still bounds the trilinear extinction (the block maxima
+        # are dilated by one voxel): half the smallest voxel
+        self.reach = opaque(0.5 * min(float(w) / n for w, n in zip(world, (x, y, z))))
 
     def empty_exit(self, ray, t, active):
+        """(whether ray(t) is in an empty block, where the ray leaves that block)."""
+        m, t_exit = self.block(ray, t, active)
+        return active & (m <= 0), t_exit
+
+    def block(self, ray, t, active):
+        """(the extinction majorant of the block holding ray(t) (world^-1), where the ray leaves the block)."""
         p = ray(t)
         u = (p - self.box.lo) / self.cell_dev
         idx = [dr.clip(mi.Int32(dr.floor(u[k])), 0, self.nb[k] - 1) for k in range(3)]
         flat = mi.UInt32(idx[0] + self.nb[0] * (idx[1] + self.nb[1] * idx[2]))
-        empty = dr.gather(mi.Float, self.data, flat, active) <= 0
+        majorant = dr.gather(mi.Float, self.data, flat, active)
         lo = self.box.lo + mi.Vector3f(mi.Float(idx[0]), mi.Float(idx[1]), mi.Float(idx[2])) * self.cell_dev
         _, _, t_exit = mi.BoundingBox3f(lo, lo + self.cell_dev).ray_intersect(ray)
-        return active & empty, dr.maximum(t_exit, t)
+        return majorant, dr.maximum(t_exit, t)

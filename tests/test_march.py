@@ -59,3 +59,45 @@ def test_quantile_shading_is_the_single_scattering_integral():
         dr.eval(L, T)
         assert float(T[0]) == pytest.approx(math.exp(-sigma * length), rel=1e-5)
         assert np.array(L)[0, 0] == pytest.approx(0.5 * (1 - math.exp(-sigma * length)), rel=1e-5)
+
+
+def _blob_medium(n=24):
+    """A heterogeneous medium on the unit cube: a dense ball in empty space, and its grid (z, y, x)."""
+    import mitsuba as mi
+
+    c = (np.arange(n) + 0.5) / n
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    r = np.sqrt((x - 0.45) ** 2 + (y - 0.55) ** 2 + (z - 0.5) ** 2)
+    grid = np.where(r < 0.3, 40.0 * (1.2 - r), 0.0).astype(np.float32)
+    medium = mi.load_dict({"type": "heterogeneous", "albedo": 0.5,
+                           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None])}})
+    return medium, grid
+
+
+@pytest.mark.parametrize("majorant_step,tol", [(None, 1e-5), (0.1, 0.01)])
+def test_majorant_grid_steps(majorant_step, tol):
+    """Leaping and masked lookups through the majorant grid change nothing; long steps where the block
+    majorant is small stay within tol of the fine march."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.march import optical_depth
+    from volcone.integrators.medium import Box, opaque
+    from volcone.integrators.occupancy import Occupancy
+
+    medium, grid = _blob_medium()
+    occ = Occupancy(grid, Box((0, 0, 0), (1, 1, 1)), 4)
+    rng = np.random.default_rng(3)
+    n = 512
+    o = rng.uniform(0, 1, (n, 3)) * [0, 1, 1]
+    d = np.stack([np.ones(n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n)], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
+    t0 = dr.maximum(t0, 0.0)
+    kw = dict(step=0.5 / 24, tau_max=1e4, kappa=opaque(0.5))
+    _, fine, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), **kw)
+    _, got, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), occ=occ, majorant_step=majorant_step, **kw)
+    fine, got = np.array(fine), np.array(got)
+    assert fine.max() > 5 and np.mean(fine > 0) > 0.3  # the rays do cross the ball
+    np.testing.assert_allclose(np.exp(-got), np.exp(-fine), atol=tol)
