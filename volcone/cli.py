@@ -235,6 +235,10 @@ def _list_references(as_json: bool) -> int:
     return 0
 
 
+#: The spp limit of `volcone reference --noise X` without --spp (the config's largest allowed max_spp).
+NOISE_MAX_SPP = 1 << 24
+
+
 def cmd_reference(args) -> int:
     _set_variant(args)
     from .config import load_config
@@ -253,7 +257,9 @@ def cmd_reference(args) -> int:
     if use_distributed(args):
         ref = run_from_args(cfg, args, res)
     else:
-        ref = reference_for(cfg, resolution=res, max_spp=args.spp, spp_per_batch=args.batch,
+        # --noise alone: the noise decides (bounded by --max-time), not the config's max_spp
+        max_spp = args.spp or (NOISE_MAX_SPP if args.noise is not None else None)
+        ref = reference_for(cfg, resolution=res, max_spp=max_spp, spp_per_batch=args.batch,
                             target_rel_noise=args.noise, max_time_s=args.max_time, progress=not args.quiet,
                             estimator=args.estimator, noise_region=args.noise_region)
     m = ref.meta
@@ -261,7 +267,10 @@ def cmd_reference(args) -> int:
     print(f"{cfg.name}: {m.get('estimator', 'volpath')} reference {res[0]}x{res[1]}, {m['spp']} spp, rel. noise "
           f"{fmt(m.get('rel_noise'))} (on the object {fmt(m.get('rel_noise_fg'))}), {m['time_s']:.1f} s render "
           f"time, complete={m['complete']} -> {ref.path}")
-    if args.commit:
+    if args.commit and not ref.complete:
+        print("not committed: the run stopped at --max-time before its --noise/--spp; run the same command "
+              "again to continue")
+    elif args.commit:
         print(f"committed: {gt.commit_reference(ref)}")
     if args.output:
         out = Path(args.output).with_suffix(".exr")
@@ -421,15 +430,16 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("reference", help="render (or continue) the cached volpath ground truth of a config")
     s.add_argument("config", nargs="?", default=None)
     add_resolution(s)
-    s.add_argument("--spp", type=positive_int, default=None, help="stop at this many spp")
+    s.add_argument("--spp", type=positive_int, default=None,
+                   help="stop at this many spp (default: the config's max_spp; with --noise, no limit)")
     s.add_argument("--noise", type=positive_float, default=None,
                    help="stop at this relative noise (RMS stderr / mean) on the object (see --noise-on)")
     s.add_argument("--noise-on", dest="noise_region", choices=("object", "image"), default="object",
                    help="where --noise is measured: the object (pixels above 2 %% of the 99th percentile) or the image")
-    s.add_argument("--estimator", choices=("volpath", "grid"), default="volpath",
-                   help="volpath (Mitsuba's, the ground truth of record; the default until grid is validated) or "
-                        "grid (volpath_grid: the same expectation with a majorant grid, 14-126x faster per unit of "
-                        "noise; see reference/results/estimators.md)")
+    s.add_argument("--estimator", choices=("volpath", "grid"), default="grid",
+                   help="grid (default: volpath_grid, the same expectation as volpath with a majorant grid, "
+                        "validated against it and 14x-600x cheaper per unit of noise; see "
+                        "reference/results/estimators.md) or volpath (Mitsuba's, the ground truth of record)")
     s.add_argument("--list", action="store_true", help="list the cached and committed references and exit")
     s.add_argument("--json", action="store_true", help="with --list: one JSON object per reference")
     s.add_argument("--commit", action="store_true",
