@@ -13,6 +13,7 @@ from typing import Callable
 
 import mitsuba as mi
 
+from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
 from .keys import content_key, plugin_key
 from .lighting import Lighting, read_scene
 from .scene_lighting import ambient_lobes, check_grid_alignment
@@ -96,10 +97,10 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         self._cache.pop(kind, None)
 
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
-                       with_lobes: bool = True):
+                       with_lobes: bool = True, prefilter_env: bool = True):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
-        emitters); the grid's alignment check and the phase function's decomposition into lobes are cached
-        on their content."""
+        emitters); the grid's alignment check, the phase function's decomposition into lobes and the
+        environment prefiltered per kind of cone (``prefilter_env``) are cached on their content."""
         read = read_scene(scene, self.plugin)
         grid = read.grid
         self.cached("alignment", content_key(grid.sigma_t, grid.box_min, grid.box_max),
@@ -108,7 +109,19 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         if read.env is not None and with_lobes:
             lobes = self.cached("lobes", content_key(plugin_key(grid.medium.phase_function()), sphere_cones),
                                 lambda: ambient_lobes(grid.medium, sphere_cones, plugin=self.plugin))
-        return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes)
+        filtered = {}
+        if prefilter_env and lobes is not None and needs_prefilter(read.env):
+            kinds = []
+            if lobes.cone_weight > 0:
+                kinds.append(("ao", lobes.cone_half_angle_deg, "cosine"))
+            if lobes.sphere_weights:
+                kinds.append(("sphere", lobes.sphere_half_angle_deg, "uniform"))
+            env_key = plugin_key(read.env)
+            for kind, ha, kernel in kinds:
+                filtered[kind] = self.cached(f"env_{kind}", content_key(env_key, ha, kernel),
+                                             lambda: FilteredEnvironment(prefilter(read.env, ha, kernel)))
+        return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes,
+                        filtered=filtered)
 
     def aov_names(self):
         return []

@@ -135,6 +135,11 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
+     * - env_prefilter
+       - |bool|
+       - Light each cone with the environment's mean radiance over the cone (an ``envmap`` prefiltered per
+         kind of cone, once per scene) instead of its radiance on the axis, which a compact bright region
+         (a sun in the sky image) turns into bright speckles. (Default: true)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light. (Default: 0.1)
@@ -204,7 +209,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
         cone_T = lambda *a: self.cone_T(b, *a, sample=sample)  # noqa: E731
         if surfaces is not None:
             cone_T = surfaces.occluding(cone_T, sample)
-        return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T)
+        # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
+        rotation = None if sample is None else sample[1] * (2 * math.pi)
+        return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         o = self.options

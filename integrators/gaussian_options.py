@@ -20,6 +20,7 @@ class GaussianConeOptions:
     shadow_distance: float = -1.0
     shadow_min_angle: float = 0.1
     sphere_cones: int = 8
+    env_prefilter: bool = True
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
     opacity_length: str = "voxel"
@@ -95,6 +96,7 @@ _READERS = {
     "shadow_distance": ("float", dict(hi=1e30)),
     "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
     "sphere_cones": ("int", dict(lo=2, hi=64)),
+    "env_prefilter": ("bool", {}),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),

@@ -74,10 +74,11 @@ class Lighting:
     """
 
     def __init__(self, read: SceneRead, *, occlusion_distance: float, shadow_distance: float,
-                 lobes: AmbientLobes | None):
+                 lobes: AmbientLobes | None, filtered: dict | None = None):
         grid = read.grid
         self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
         self.box = Box(grid.box_min, grid.box_max)
+        self.filtered = dict(filtered or {})
         self.voxel = float(min(grid.spacing_xyz))
         self.lobes = lobes if read.env is not None else None
         diag = grid.diagonal
@@ -107,8 +108,16 @@ class Lighting:
     def env_radiance(self, d, active):
         return env_radiance(self.env, d, active)
 
-    def ambient(self, p, wi, active, cone_T):
-        """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones."""
+    def cone_radiance(self, kind: str, d, active):
+        """The environment's mean radiance over a cone of ``kind`` about d (its value at d if unfiltered)."""
+        f = self.filtered.get(kind)
+        return self.env_radiance(d, active) if f is None else f.eval(d, active)
+
+    def ambient(self, p, wi, active, cone_T, rotation=None):
+        """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones.
+
+        ``rotation`` (radians, Float): turn the sphere of cones about wi by this angle, so that a random angle
+        per pixel sample averages its fixed directions out."""
         S = mi.Color3f(0.0)
         lob = self.lobes
         L_ao = opaque(self.L_ao)
@@ -117,13 +126,17 @@ class Lighting:
             if self.traces_ao:
                 T = cone_T("ao", p, wi, lob.cone_half_angle_deg, dr.minimum(self.box.exit_distance(p, wi), L_ao),
                            active)
-            S += opaque(lob.cone_weight) * self.env_radiance(wi, active) * T
+            S += opaque(lob.cone_weight) * self.cone_radiance("ao", wi, active) * T
         if not lob.sphere_weights:
             return S
         frame = mi.Frame3f(wi)
+        if rotation is not None:
+            sr, cr = dr.sincos(rotation)
+            frame = mi.Frame3f(cr * frame.s + sr * frame.t, cr * frame.t - sr * frame.s, frame.n)
         if not self.traces_sphere:  # occlusion_distance = 0: the unoccluded sky, direction by direction
             for k, w in enumerate(lob.sphere_weights):
-                S += opaque(w) * self.env_radiance(frame.to_world(mi.Vector3f(*lob.sphere_dirs[k])), active)
+                d = frame.to_world(mi.Vector3f(*lob.sphere_dirs[k]))
+                S += opaque(w) * self.cone_radiance("sphere", d, active)
             return S
         n = dr.opaque(mi.UInt32, len(lob.sphere_weights))
 
@@ -134,19 +147,20 @@ class Lighting:
             d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
             T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_ao),
                        active)
-            return k + 1, S + dr.gather(mi.Float, self.sph_w, k) * self.env_radiance(d, active) * T
+            return k + 1, S + dr.gather(mi.Float, self.sph_w, k) * self.cone_radiance("sphere", d, active) * T
 
         _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
         return S
 
-    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None):
+    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None):
         """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
-        ``sun_T(i)``: sun i's transmittance already known, or None to trace it."""
+        ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``: see
+        :meth:`ambient`."""
         S = mi.Color3f(0.0)
         if self.env is not None:
-            S += self.ambient(p, wi, active, cone_T) if ambient is None else ambient
+            S += self.ambient(p, wi, active, cone_T, rotation) if ambient is None else ambient
         if not self.suns:
             return S
         L_sh = opaque(self.L_sh)

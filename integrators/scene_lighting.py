@@ -248,6 +248,11 @@ def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18, plugin: st
         pv = np.interp(np.arccos(np.clip(v[:, 2], -1, 1)), theta, resid)
         w = np.bincount(cell, weights=pv, minlength=sphere_cones) * (4 * math.pi / n_mc)
         w *= mass / max(w.sum(), 1e-30)
+        # each cone along its cell's phase-weighted mean direction: where the cell's light comes from (for an
+        # isotropic lobe the cell's centroid; for hg pulled toward the lobe's peak)
+        mean = np.stack([np.bincount(cell, weights=pv * v[:, c], minlength=sphere_cones) for c in range(3)], 1)
+        norm = np.linalg.norm(mean, axis=1, keepdims=True)
+        dirs = np.where(norm > 1e-9, mean / np.maximum(norm, 1e-30), dirs)
         lobes.sphere_dirs = [tuple(float(c) for c in d) for d in dirs]
         lobes.sphere_weights = [float(x) for x in w]
         lobes.sphere_half_angle_deg = math.degrees(math.acos(1 - 2 / sphere_cones))

@@ -37,6 +37,7 @@ import mitsuba as mi
 import numpy as np
 
 from .cone_kernels import DeviceTables, cell_directions, cone_transmittance
+from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
 from .keys import content_key, plugin_key
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
@@ -186,7 +187,7 @@ class SurfaceLighting:
             # the axis is a random direction of its cell: its near field needs no direction drawn in the cone
             T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None)
             f_over_cos = f / dr.maximum(d_loc.z, 1e-6)  # the cell's pi / n is cosine-weighted already
-            return k + 1, L + dr.select(lit, w * f_over_cos * lt.env_radiance(d, lit) * T, 0.0)
+            return k + 1, L + dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
 
         _, L = dr.while_loop((mi.UInt32(0), L), cond, body, labels=("k", "L"), label="sky_cones")
         return L
@@ -228,6 +229,10 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
     # half-angle of a cone of a cell's mean solid angle 2 pi / n (that full cone blurs the hemisphere's
     # cosine weighting a second time: -5 % on the floor under a slab of optical depth 0.5, -1.4 % at half)
     sky_ha = 0.5 * math.degrees(math.acos(1 - 1 / n_sky))
+    if o.env_prefilter and needs_prefilter(lt.env):  # the sky's mean over each sky cone (env_filter)
+        lt.filtered["surface_sky"] = integ.cached(
+            "env_surface_sky", content_key(plugin_key(lt.env), sky_ha),
+            lambda: FilteredEnvironment(prefilter(lt.env, sky_ha, "uniform")))
     sun_ha = [max(s.half_angle_deg, o.shadow_min_angle) for s in lt.suns]
     wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
         [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)]
