@@ -28,13 +28,14 @@ def reference_payload(cfg: Config, resolution) -> dict:
 
 
 def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None, target_rel_noise=None,
-                  max_time_s=None, progress=True, cache_root=None, estimator="volpath", noise_region="image"):
+                  max_time_s=None, progress=True, cache_root=None, estimator="volpath", noise_region="image",
+                  use_committed=True):
     """The cached volpath (max_depth=2) reference of ``cfg`` (rendered or continued as needed).
 
     ``resolution`` (W, H) defaults to the config's; the other limits default to its ``[reference]`` table.
     ``estimator`` (``volpath`` or ``grid``) and ``noise_region`` (``image`` or ``object``) are
     :func:`~volcone.reference.groundtruth.render_reference`'s; a committed reference of the same key
-    (``reference/references/``) is used when the cache has none. Returns
+    (``reference/references/``) is used when the cache has none (unless ``use_committed`` is false). Returns
     :class:`volcone.reference.groundtruth.Reference`.
     """
     from volcone.paths import cache_dir
@@ -51,4 +52,4 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
         spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],
         target_rel_noise=(target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)),
         max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress,
-        estimator=estimator, noise_region=noise_region, committed=committed_root())
+        estimator=estimator, noise_region=noise_region, committed=committed_root() if use_committed else None)

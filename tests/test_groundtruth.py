@@ -399,3 +399,33 @@ def test_cli_reference_estimator_and_list_json(tmp_path, monkeypatch, capsys):
         assert {"config", "width", "height", "spp", "rel_noise_fg", "estimator"} <= r.keys()
         assert (r["config"], r["width"], r["height"], r["spp"]) == ("tiny", 8, 8, 8)
     assert main(["reference"]) == 2  # neither a config nor --list
+
+
+def test_cli_main_against_a_committed_reference(tmp_path, monkeypatch, capsys):
+    """`volcone main` compares gaussian_cone and volpath at its time against a committed reference of at most
+    --ref-noise on the object (no render of one when it is committed), prints the reference's noise beside the
+    errors; --fresh-reference renders one without consulting the committed references."""
+    import shutil
+
+    from test_bad_input import SMALL_TOML
+
+    from volcone.cli import main
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(gt, "committed_root", lambda: tmp_path / "committed")
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    assert main(["reference", cfg, "--res", "8", "8", "--noise", "0.05", "--commit", "--quiet"]) == 0
+    assert "committed: " in capsys.readouterr().out
+    shutil.rmtree(tmp_path / "cache")
+    argv = ["main", cfg, "--res", "8", "--spp", "2", "--ref-noise", "0.05", "--out", tmp_path / "out", "--quiet"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "reference noise" in out and "volpath" in out and "spp in" in out
+    assert not (tmp_path / "cache" / "reference").exists()  # the committed one, not rendered
+    s = json.loads((tmp_path / "out" / "tiny_summary.json").read_text())
+    assert s["reference_estimator"] == "volpath_grid" and s["reference_rel_noise_fg"] <= 0.05
+    assert s["volpath_equal_time_spp"] >= 1 and np.isfinite(s["volpath"]["rel_rmse"])
+    monkeypatch.setattr(gt, "committed_root", lambda: pytest.fail("--fresh-reference consulted the committed ones"))
+    assert main(argv + ["--fresh-reference"]) == 0
+    assert "rendered now" in capsys.readouterr().out

@@ -339,8 +339,11 @@ def cmd_orbit(args) -> int:
 
 
 def cmd_main(args) -> int:
-    """The README's first command: a real volume, gaussian_cone vs the volpath ground truth."""
+    """The README's first command: gaussian_cone and volpath at equal time on a real volume, against a committed
+    low-noise reference (volpath_grid: volpath's expectation, cheaper per unit of noise)."""
     variant = _set_variant(args)
+    import tempfile
+
     import numpy as np
 
     from .config import load_config
@@ -353,31 +356,60 @@ def cmd_main(args) -> int:
     cfg = load_config(args.config)
     res = (args.res, args.res)
     print(f"volcone {variant}: config {cfg.name} ({cfg.description})")
-    print(f"[1/3] volpath reference, {res[0]}x{res[1]}, up to {args.ref_spp} spp (cached) ...", flush=True)
-    ref = reference_for(cfg, resolution=res, max_spp=args.ref_spp, progress=not args.quiet)
+    print(f"[1/4] reference {res[0]}x{res[1]} (volpath_grid, noise on the object <= {args.ref_noise}; "
+          f"{'rendered now' if args.fresh_reference else 'committed or cached, else rendered'}) ...", flush=True)
+    with tempfile.TemporaryDirectory() as fresh:
+        ref = reference_for(cfg, resolution=res, max_spp=args.ref_spp or NOISE_MAX_SPP, target_rel_noise=args.ref_noise,
+                            noise_region="object", estimator="grid", progress=not args.quiet,
+                            cache_root=fresh if args.fresh_reference else None,
+                            use_committed=not args.fresh_reference)
     img, first, warm = render_config(cfg, "gaussian_cone", spp=args.spp, resolution=res)
-    print(f"[2/3] gaussian_cone, {args.spp} spp: first render {first:.2f} s (set-up + compilation), "
+    print(f"[2/4] gaussian_cone, {args.spp} spp: first render {first:.2f} s (set-up + compilation), "
           f"warm {warm:.2f} s")
-    m = all_metrics(img, ref.mean, ref.stderr)
+    vp, vp_spp, vp_s = _volpath_equal_time(cfg, res, warm)
+    print(f"[3/4] volpath (max_depth 2) for gaussian_cone's warm time: {vp_spp} spp in {vp_s:.2f} s")
+    m, mv = all_metrics(img, ref.mean, ref.stderr), all_metrics(vp, ref.mean, ref.stderr)
+    fg = ref.meta.get("rel_noise_fg")
+    print(f"[4/4] error against the reference ({ref.meta['spp']} spp, {ref.meta['time_s']:.0f} s of render; its own "
+          f"noise {m['ref_rel_noise']:.4f} over the image, {fg if fg is None else round(fg, 4)} on the object):")
+    for name, x, t in (("gaussian_cone", m, warm), (f"volpath {vp_spp} spp", mv, vp_s)):
+        print(f"      {name:<16} {t:6.2f} s: relative RMSE {x['rel_rmse']:.4f} (noise-corrected "
+              f"{x['rel_rmse_corrected']:.4f}; reference noise {x['ref_rel_noise']:.4f}), FLIP {x['flip']:.4f}, "
+              f"SSIM {x['ssim']:.4f}")
     out = Path(args.out)
     _write_outputs(img, out / f"{cfg.name}_gaussian_cone.exr", {"config": cfg.name, "spp": args.spp})
-    _write_outputs(ref.mean, out / f"{cfg.name}_volpath.exr", ref.meta)
-    side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
+    _write_outputs(vp, out / f"{cfg.name}_volpath.exr", {"config": cfg.name, "spp": vp_spp, "seconds": vp_s})
+    _write_outputs(ref.mean, out / f"{cfg.name}_reference.exr", ref.meta)
+    side_by_side([img, vp, ref.mean], ["gaussian_cone", f"volpath, equal time ({vp_spp} spp)",
+                                       f"reference ({ref.meta['spp']} spp)"],
                  out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
-    ref_time = ref.meta["time_s"]
-    print(f"[3/3] error of gaussian_cone against volpath ({ref.meta['spp']} spp, its own rel. noise "
-          f"{m['ref_rel_noise']:.4f}):")
-    print(f"      relative RMSE {m['rel_rmse']:.4f} (noise-corrected {m['rel_rmse_corrected']:.4f}), "
-          f"FLIP {m['flip']:.4f}, mean CIEDE2000 {m['ciede2000']:.3f}, SSIM {m['ssim']:.4f}")
-    print(f"      time: gaussian_cone {warm:.2f} s warm ({first:.2f} s first) vs volpath {ref_time:.1f} s "
-          f"for its {ref.meta['spp']} spp")
     print(f"      images: {out}/{cfg.name}_compare.png")
     summary = {"config": cfg.name, "resolution": list(res), "gaussian_cone_first_s": first,
-               "gaussian_cone_warm_s": warm, "volpath_s": ref_time, "volpath_spp": ref.meta["spp"],
-               **{k: float(v) for k, v in m.items() if isinstance(v, (int, float, np.floating))}}
+               "gaussian_cone_warm_s": warm, "volpath_equal_time_s": vp_s, "volpath_equal_time_spp": vp_spp,
+               "reference_spp": ref.meta["spp"], "reference_estimator": ref.meta.get("estimator"),
+               "reference_rel_noise_fg": fg,
+               **{k: float(v) for k, v in m.items() if isinstance(v, (int, float, np.floating))},
+               "volpath": {k: float(v) for k, v in mv.items() if isinstance(v, (int, float, np.floating))}}
     with atomic_write(out / f"{cfg.name}_summary.json") as tmp:
         Path(tmp).write_text(json.dumps(summary, indent=2))
     return 0
+
+
+def _volpath_equal_time(cfg, res, seconds: float):
+    """volpath (max_depth 2, the config's hide_emitters) with as many spp as fit in ``seconds`` (its time per
+    spp measured warm, after a compiling 1-spp render): (image, spp, render seconds)."""
+    import mitsuba as mi
+
+    from .reference.groundtruth import integrator_dict
+    from .render import render_timed
+    from .scene import load_scene
+
+    scene = load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent")
+    integ = mi.load_dict(integrator_dict(bool(cfg.lighting["hide_emitters"]), "volpath"))
+    render_timed(scene, integ, 1, seed=1)  # compilation
+    spp = max(1, int(seconds / render_timed(scene, integ, 1, seed=2).seconds))
+    t = render_timed(scene, integ, spp, seed=3)
+    return t.image, spp, t.seconds
 
 
 # ---------------------------------------------------------------- parser
@@ -478,11 +510,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_orbit)
 
-    s = sub.add_parser("main", help="render a real volume with gaussian_cone and volpath; print time and error")
+    s = sub.add_parser("main", help="gaussian_cone and volpath at equal time on a real volume, against a committed "
+                                    "reference; print times and errors")
     s.add_argument("config", nargs="?", default="engine")
-    add_resolution(s, default=64, square=True)
+    add_resolution(s, default=128, square=True)
     s.add_argument("--spp", type=positive_int, default=16, help="gaussian_cone samples per pixel")
-    s.add_argument("--ref-spp", type=positive_int, default=512)
+    s.add_argument("--ref-noise", type=positive_float, default=0.03,
+                   help="the reference's largest relative noise on the object (default 0.03)")
+    s.add_argument("--ref-spp", type=positive_int, default=None,
+                   help="stop a reference rendered here at this many spp (default: when it reaches --ref-noise)")
+    s.add_argument("--fresh-reference", action="store_true",
+                   help="render a new reference (volpath_grid) instead of using the committed or cached one")
     s.add_argument("--out", default="out")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_main)
