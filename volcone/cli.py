@@ -224,14 +224,14 @@ def _list_references(as_json: bool) -> int:
     from .reference.groundtruth import list_references
 
     rows = list_references()
-    keys = ("config", "width", "height", "spp", "rel_noise_fg", "estimator")
+    keys = ("config", "width", "height", "spp", "rel_noise_fg", "estimator", "time_s")
     if as_json:
         print(json.dumps([{**{k: r[k] for k in keys}, "where": r["where"], "path": r["path"]} for r in rows], indent=1))
         return 0
     for r in rows:
         noise = "n/a" if r["rel_noise_fg"] is None else f"{r['rel_noise_fg']:.4f}"
         print(f"{r['where']:9s} {str(r['config']):18s} {r['width']}x{r['height']} {r['spp']:6d} spp  noise on the "
-              f"object {noise}  {r['estimator']:12s} {r['path']}")
+              f"object {noise}  {r['estimator']:12s} {r['time_s'] or 0:7.1f} s  {r['path']}")
     return 0
 
 
