@@ -123,7 +123,8 @@ def to_markdown(rows: list[dict]) -> str:
         v, g, z = r["volpath"], r["volpath_grid"], r["z"]
         lines.append(f"| {r['config']} | {r.get('optical_depth', float('nan')):.0f} | {v['us_per_sample']:.2f} | "
                      f"{g['us_per_sample']:.3f} | {v['rel_var_spp']:.3g} | {g['rel_var_spp']:.3g} | "
-                     f"{r['efficiency_ratio']:.1f} | {100 * r['mean_rel_diff']:+.2f} % ({100 * r['mean_rel_diff_se']:.2f} %; "
+                     f"{r['efficiency_ratio']:.1f} | {100 * r['mean_rel_diff']:+.2f} % "
+                     f"({100 * r['mean_rel_diff_se']:.2f} %; "
                      f"{100 * r.get('mean_rel_diff_se_batch', math.nan):.2f} %) "
                      f"| {z['mean']:+.3f} / {z['std']:.3f} / {100 * z['frac_above_3']:.2f} % |")
     return "\n".join(lines) + "\n"
@@ -146,11 +147,16 @@ def main(argv=None) -> int:
     from volcone.images import atomic_write
     from volcone.paths import configs_dir
 
+    from .harness import default_estimator
+
     volcone.set_variant()
     names = args.configs or sorted(f.stem for f in Path(configs_dir()).glob("*.toml"))
     rows = []
     for name in names:
         cfg = load_config(name)
+        if default_estimator(cfg) != "grid":
+            print(f"{name}: skipped (surfaces beside the medium: volpath_grid cannot render it)", flush=True)
+            continue
         if args.downsample > 1:
             cfg = cfg.replace(volume={"downsample": args.downsample})
         r = compare_config(cfg, args.res, args.spp, args.batches, args.grid_spp)

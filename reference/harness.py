@@ -9,7 +9,14 @@ from volcone.config import DEFAULTS, Config
 
 _LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
 
-__all__ = ["reference_payload", "reference_for"]
+__all__ = ["reference_payload", "reference_for", "default_estimator"]
+
+
+def default_estimator(cfg: Config) -> str:
+    """``"grid"`` (volpath_grid: volpath's expectation, cheaper per unit of noise) where it can render ``cfg``,
+    else ``"volpath"``: volpath_grid renders only the medium's cube, not a ``[surfaces]`` floor or mesh."""
+    s = cfg.surfaces
+    return "volpath" if (s["floor"] or s["mesh"]) else "grid"
 
 
 def reference_payload(cfg: Config, resolution) -> dict:

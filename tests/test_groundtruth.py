@@ -429,3 +429,13 @@ def test_cli_main_against_a_committed_reference(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(gt, "committed_root", lambda: pytest.fail("--fresh-reference consulted the committed ones"))
     assert main(argv + ["--fresh-reference"]) == 0
     assert "rendered now" in capsys.readouterr().out
+
+
+def test_the_default_estimator_is_grid_where_it_can_render_the_config():
+    """volpath_grid renders only the medium's cube: a config with a floor or a mesh gets volpath."""
+    from volcone.config import load_config
+    from volcone.reference.harness import default_estimator
+
+    cfg = load_config("engine")
+    assert default_estimator(cfg) == "grid"
+    assert default_estimator(cfg.replace(surfaces={"floor": True})) == "volpath"

@@ -244,7 +244,7 @@ def cmd_reference(args) -> int:
     from .config import load_config
     from .images import write_exr, write_png
     from .reference.distributed import run_from_args, use_distributed
-    from .reference.harness import reference_for
+    from .reference.harness import default_estimator, reference_for
 
     from .reference import groundtruth as gt
 
@@ -254,6 +254,7 @@ def cmd_reference(args) -> int:
         raise CLIError("volcone reference: give a CONFIG (a name in configs/ or a path), or --list")
     cfg = load_config(args.config)
     res = tuple(args.res) if args.res else tuple(cfg.camera["resolution"])
+    args.estimator = args.estimator or default_estimator(cfg)
     if use_distributed(args):
         ref = run_from_args(cfg, args, res)
     else:
@@ -349,18 +350,21 @@ def cmd_main(args) -> int:
     from .config import load_config
     from .images import atomic_write
     from .reference.figures import side_by_side
-    from .reference.harness import reference_for
+    from .reference.groundtruth import estimator_name
+    from .reference.harness import default_estimator, reference_for
     from .reference.metrics import all_metrics
     from .render import render_config
 
     cfg = load_config(args.config)
     res = (args.res, args.res)
+    estimator = default_estimator(cfg)
     print(f"volcone {variant}: config {cfg.name} ({cfg.description})")
-    print(f"[1/4] reference {res[0]}x{res[1]} (volpath_grid, noise on the object <= {args.ref_noise}; "
-          f"{'rendered now' if args.fresh_reference else 'committed or cached, else rendered'}) ...", flush=True)
+    print(f"[1/4] reference {res[0]}x{res[1]} ({estimator_name(estimator)}, noise on the object <= "
+          f"{args.ref_noise}; {'rendered now' if args.fresh_reference else 'committed or cached, else rendered'}) ...",
+          flush=True)
     with tempfile.TemporaryDirectory() as fresh:
         ref = reference_for(cfg, resolution=res, max_spp=args.ref_spp or NOISE_MAX_SPP, target_rel_noise=args.ref_noise,
-                            noise_region="object", estimator="grid", progress=not args.quiet,
+                            noise_region="object", estimator=estimator, progress=not args.quiet,
                             cache_root=fresh if args.fresh_reference else None,
                             use_committed=not args.fresh_reference)
     img, first, warm = render_config(cfg, "gaussian_cone", spp=args.spp, resolution=res)
@@ -468,10 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop at this relative noise (RMS stderr / mean) on the object (see --noise-on)")
     s.add_argument("--noise-on", dest="noise_region", choices=("object", "image"), default="object",
                    help="where --noise is measured: the object (pixels above 2 %% of the 99th percentile) or the image")
-    s.add_argument("--estimator", choices=("volpath", "grid"), default="grid",
-                   help="grid (default: volpath_grid, the same expectation as volpath with a majorant grid, "
-                        "validated against it and 14x-600x cheaper per unit of noise; see "
-                        "reference/results/estimators.md) or volpath (Mitsuba's, the ground truth of record)")
+    s.add_argument("--estimator", choices=("volpath", "grid"), default=None,
+                   help="grid (volpath_grid: the same expectation as volpath with a majorant grid, validated "
+                        "against it and far cheaper per unit of noise, see reference/results/estimators.md; the "
+                        "default, except for configs with [surfaces], which it cannot render) or volpath "
+                        "(Mitsuba's, the ground truth of record)")
     s.add_argument("--list", action="store_true", help="list the cached and committed references and exit")
     s.add_argument("--json", action="store_true", help="with --list: one JSON object per reference")
     s.add_argument("--commit", action="store_true",
@@ -520,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ref-spp", type=positive_int, default=None,
                    help="stop a reference rendered here at this many spp (default: when it reaches --ref-noise)")
     s.add_argument("--fresh-reference", action="store_true",
-                   help="render a new reference (volpath_grid) instead of using the committed or cached one")
+                   help="render a new reference instead of using the committed or cached one")
     s.add_argument("--out", default="out")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_main)
