@@ -168,7 +168,7 @@ def cell_directions(frame, theta, n, u, rotation):
 
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
-                       kappa=None, split_near=False, occ=None, sample=None, outside=False):
+                       kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
@@ -234,7 +234,8 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         dirs = sub_dirs(t.split)
         near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
         acc = [near_depth(d) for d in near]
-        acc, last, prev = run(t.start, t.end, dirs, acc, [zero] * len(dirs), mi.Float(0.0))
+        far = near if far_sampled else dirs
+        acc, last, prev = run(t.start, t.end, far, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
     if t.n_near == 0:
         tau0 = zero

@@ -84,6 +84,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each
          sub-cone's near field along a random direction of its cell of the cone (cosine-weighted), instead
          of its axis. (Default: preset's)
+     * - sampled_axes
+       - |bool|
+       - With ``cone_sampling``: continue each sub-cone's Gaussian samples along the direction its near
+         field was sampled in, instead of the sub-cone's axis. (Default: preset's)
      * - near_min
        - |float|
        - The near field reaches at least this many sigma_0 from the apex, whatever the half-angle (3: the
@@ -191,7 +195,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
-                                  o.split_near_field, b.occ, sample)
+                                  o.split_near_field, b.occ, sample, o.sampled_axes)
 
     def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None):
         """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);

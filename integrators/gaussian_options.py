@@ -26,15 +26,16 @@ class GaussianConeOptions:
     opacity_length: str = "voxel"
     pyramid_resolution: int = 0
     amplitude: str = "unit"
-    r_sigma: float = 4.0
+    r_sigma: float = 8.0
     initial_step: float = 3.0
     analytic_first: bool = False
     # the unfiltered near field at the apex
-    near_field: float = 2.0
+    near_field: float = 8.0
     near_min: float = 8.0
     near_step: float = 1.0
     split_near_field: bool = True
     cone_sampling: bool = True
+    sampled_axes: bool = True
     # the primary ray
     step_size: float = 0.5
     termination: float = 0.01
@@ -58,15 +59,15 @@ PRESETS = {
     # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
     # (opacity_length="unit" keeps the per-world-unit variant).
     "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, analytic_first=True,
-                     near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False,
+                     near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False, sampled_axes=False,
                      max_step_depth=math.inf, shading="steps", shading_points=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
-    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, near_min=3.0, cone_sampling=False,
-                        shading="steps", shading_points=1),
+    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, near_field=2.0, near_min=3.0,
+                        cone_sampling=False, sampled_axes=False, shading="steps", shading_points=1),
     # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
     # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
     # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
@@ -78,13 +79,18 @@ PRESETS = {
     #     cone, the split pattern turned by a random angle: the unfiltered near field is then an unbiased
     #     estimate and the split's fixed directions become noise; it reaches at least 8 sigma_0 out, so that
     #     a wide cone's paths through the medium around the apex are sampled rather than represented by the
-    #     sub-cone axes (a homogeneous slab is then exact at any half-angle).
+    #     sub-cone axes (a homogeneous slab is then exact at any half-angle); (4) each sub-cone's Gaussian
+    #     samples continue along its sampled direction (sampled_axes), the near field runs until the
+    #     sub-cone's radius is 8 sigma_0 and r_c = 8 sigma, so that the first Gaussians are as wide as the
+    #     finest level allows and no wider: their one-voxel blur no longer reaches a dense surface the
+    #     cone only grazes (the half-space at 80 degrees 0.80 -> 0.98 of its closed form; 2-3x lower error
+    #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate; 1.0-1.25x the time).
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
-    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, near_min=3.0,
-                        cone_sampling=False, termination=1e-3, shading_points=1),
+    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, near_field=2.0,
+                        near_min=3.0, cone_sampling=False, sampled_axes=False, termination=1e-3, shading_points=1),
 }
 
 # how each option is read and what it accepts: (Params method, keyword arguments)
@@ -109,6 +115,7 @@ _READERS = {
     "near_step": ("float", dict(lo=1e-2, hi=16.0)),
     "split_near_field": ("bool", {}),
     "cone_sampling": ("bool", {}),
+    "sampled_axes": ("bool", {}),
     "step_size": ("float", dict(lo=1e-3, hi=64.0)),
     "termination": ("float", dict(lo=0.0, hi=1.0)),
     "max_step_depth": ("float", dict(lo=1e-3)),

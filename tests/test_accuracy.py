@@ -16,10 +16,12 @@ pytestmark = pytest.mark.slow  # gaussian_cone at 64 spp on real configs; a miss
 THRESHOLDS = {  # measured x 1.15 at 64 spp with the configs' multijitter sampler (paper 1.734 / 1.543 / 0.931
     # since it filters the opacity of one voxel (these small configs have voxels of 2-4 world units; 1.332 /
     # 1.085 / 0.682 with the per-world-unit opacity, opacity_length="unit");
-    # improved 0.119 / 0.077 / 0.085; sampled 0.089 / 0.063 / 0.050; accurate 0.360 / 0.090 / 0.200)
+    # improved 0.119 / 0.077 / 0.085; sampled 0.055 / 0.063 / 0.021 (0.089 / 0.063 / 0.050 before its Gaussians
+    # followed the sampled directions with a near field to 8 sigma_0 and r_c = 8 sigma; bonsai x 1.3, its
+    # error being a third of the reference's noise); accurate 0.360 / 0.090 / 0.200)
     ("vis_male", "paper"): 1.99, ("engine", "paper"): 1.77, ("bonsai", "paper"): 1.07,
     ("vis_male", "improved"): 0.137, ("engine", "improved"): 0.089, ("bonsai", "improved"): 0.098,
-    ("vis_male", "sampled"): 0.102, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.058,
+    ("vis_male", "sampled"): 0.063, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.028,
     ("vis_male", "accurate"): 0.414, ("engine", "accurate"): 0.104, ("bonsai", "accurate"): 0.23,
 }
 

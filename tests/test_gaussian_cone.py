@@ -174,8 +174,9 @@ def test_oblique_dense_surface_against_closed_form():
     """A dense half-space (2.3 optical depths per voxel) seen at 0-80 degrees from its normal under AO
     (METHOD 3.1: oblique surfaces come out too dark). Prints the ratios to the closed form for the README.
     The r_c = 4 sigma of `sampled` keeps the Gaussians inside the cone: at 70 degrees it is closer to the
-    closed form than the same preset with the paper's r_c = 2 sigma (measured 0.95 against 0.76), and within
-    6 % up to 70 degrees."""
+    closed form than the same preset with the paper's r_c = 2 sigma; with its Gaussians along the sampled
+    directions, a near field to 8 sigma_0 of radius and r_c = 8 sigma, it is within 5 % up to 80 degrees
+    (measured 0.992 0.998 0.995 0.988 0.976; 0.802 at 80 degrees before)."""
     from slab import half_space_ao_closed_form, half_space_scene
 
     rows = {}
@@ -186,5 +187,5 @@ def test_oblique_dense_surface_against_closed_form():
                        / half_space_ao_closed_form(a, 20.0) for a in (0.0, 30.0, 60.0, 70.0, 80.0)]
     print("\nhalf-space at 0/30/60/70/80 deg, ratio to closed form: "
           + "; ".join(f"{k} " + " ".join(f"{r:.3f}" for r in v) for k, v in rows.items()))
-    assert all(abs(r - 1) < 0.06 for r in rows["sampled"][:4]), rows["sampled"]
+    assert all(abs(r - 1) < 0.05 for r in rows["sampled"]), rows["sampled"]  # 80 degrees included
     assert abs(rows["sampled"][3] - 1) < abs(rows["sampled r_sigma 2"][3] - 1), rows

@@ -145,10 +145,11 @@ def test_floor_under_a_slab_toward_a_sun_against_closed_form(tau, half_angle):
     assert abs(got / cf - 1) < 0.01, (got, cf)
 
 
-@pytest.mark.parametrize("tau,tol", [(0.5, 0.025), (2.0, 0.01)])
+@pytest.mark.parametrize("tau,tol", [(0.5, 0.01), (2.0, 0.025)])
 def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, tol):
-    """albedo x L x 2 E_3(tau), the slab's AO on the floor (measured -1.4 % at tau 0.5, +0.2 % at 2 with 12
-    sky cones; the cones' width blurs the hemisphere's cosine weighting)."""
+    """albedo x L x 2 E_3(tau), the slab's AO on the floor (measured -0.1 % at tau 0.5, +1.5 % at 2 with 12
+    sky cones and the default near field of 8 sigma_0; -1.9 % / -0.8 % with the former 2 sigma_0 and
+    r_sigma 4; the cones' width blurs the hemisphere's cosine weighting)."""
     got = centre_value(render_with("gaussian_cone", _floor_under_slab(tau / 10, "sky"), spp=64, hide_emitters=True))
     cf = 0.5 * _cos_weighted_T(tau, math.pi / 2)
     assert abs(got / cf - 1) < tol, (got, cf)
