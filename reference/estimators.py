@@ -73,15 +73,18 @@ def _stats(images: np.ndarray, spp: int, seconds: float) -> dict:
             "_mean": mean, "_se": np.sqrt(var / n), "_se_pixel": np.sqrt(images.mean(-1).var(0, ddof=1) / n)}
 
 
-def compare_config(cfg, res: int, spp: int, batches: int, grid_spp: int | None = None, **grid_params) -> dict:
-    """Both estimators on ``cfg`` at ``res`` x ``res``; the dict described in the module docstring."""
+def compare_config(cfg, res: int, spp: int, batches: int, grid_spp: int | None = None, seed: int = 0,
+                   **grid_params) -> dict:
+    """Both estimators on ``cfg`` at ``res`` x ``res``; the dict described in the module docstring. ``seed``
+    picks disjoint seed ranges (the same seeds in every config make the configs' errors correlated)."""
     from volcone.scene import load_scene
 
     scene = load_scene(cfg, spp=spp, resolution=(res, res), integrator=None, sampler="independent")
     hide = bool(cfg.lighting["hide_emitters"])
     out = {"config": cfg.name, "res": res, "batches": batches}
     for name, s, params in (("volpath", spp, {}), ("volpath_grid", grid_spp or spp, grid_params)):
-        imgs, sec = _batches(scene, _integrator(name, hide, **params), s, batches, seed0=1000 if name == "volpath" else 0)
+        seed0 = seed * 10**5 + (1000 if name == "volpath" else 0)
+        imgs, sec = _batches(scene, _integrator(name, hide, **params), s, batches, seed0=seed0)
         out[name] = _stats(imgs, s, sec)
     a, b = out["volpath_grid"], out["volpath"]
     se = np.sqrt(a["_se"] ** 2 + b["_se"] ** 2)
@@ -137,6 +140,7 @@ def main(argv=None) -> int:
     p.add_argument("--spp", type=int, default=32, help="spp per batch (both estimators)")
     p.add_argument("--grid-spp", type=int, default=None, help="spp per batch of volpath_grid (default --spp)")
     p.add_argument("--batches", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0, help="another seed range (independent batches)")
     p.add_argument("--downsample", type=int, default=1, help="downsample the volumes (faster, for tests)")
     p.add_argument("--out", default="reference/results/estimators", help="output stem (.json, .md)")
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -159,7 +163,7 @@ def main(argv=None) -> int:
             continue
         if args.downsample > 1:
             cfg = cfg.replace(volume={"downsample": args.downsample})
-        r = compare_config(cfg, args.res, args.spp, args.batches, args.grid_spp)
+        r = compare_config(cfg, args.res, args.spp, args.batches, args.grid_spp, args.seed)
         r["optical_depth"] = optical_depth(cfg)
         rows.append(r)
         print(to_markdown([r]).splitlines()[-1], flush=True)
