@@ -13,19 +13,22 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def evaluate(configs, res=64, spp=8, ref_spp=512, downsample=1, params=None, out=RESULTS, progress=True,
-             resume=True) -> list[dict]:
+def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample=1, params=None, out=RESULTS,
+             progress=True, resume=True) -> list[dict]:
+    """``ref_noise``: the references' relative noise on the object (the committed 256x256 references have
+    0.02; one that is missing is rendered, with the faster estimator the config allows)."""
     from ..config import load_config
     from ..images import atomic_write, write_png
     from ..render import render_config
-    from .harness import reference_for
+    from .harness import default_estimator, reference_for
     from .figures import side_by_side
     from .metrics import all_metrics
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     js = out / "evaluate.json"
-    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "downsample": downsample, "params": params or {}}
+    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "ref_noise": ref_noise, "downsample": downsample,
+                "params": params or {}}
     done = {}
     if resume and js.is_file():
         old = json.loads(js.read_text())
@@ -39,7 +42,8 @@ def evaluate(configs, res=64, spp=8, ref_spp=512, downsample=1, params=None, out
         cfg = load_config(name)
         if downsample > 1:
             cfg = cfg.replace(volume={"downsample": downsample})
-        ref = reference_for(cfg, resolution=(res, res), max_spp=ref_spp, progress=progress)
+        ref = reference_for(cfg, resolution=(res, res), max_spp=ref_spp, target_rel_noise=ref_noise,
+                            noise_region="object", estimator=default_estimator(cfg), progress=progress)
         img, first, warm = render_config(cfg, "gaussian_cone", spp=spp, resolution=(res, res), params=params)
         m = all_metrics(img, ref.mean, ref.stderr)
         side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
@@ -65,8 +69,9 @@ def evaluate(configs, res=64, spp=8, ref_spp=512, downsample=1, params=None, out
 def format_table(rows, settings) -> str:
     s = settings
     head = (f"Settings: {s['res']}x{s['res']} pixels, gaussian_cone {s['spp']} spp (params {s['params'] or 'default'}),"
-            f" volpath max_depth=2 {s['ref_spp']} spp, volumes downsampled {s['downsample']}x.\n\n"
-            "| config | model | gaussian_cone first (s) | warm (s) | volpath (s) | rel. RMSE | corrected | FLIP "
+            f" references (max_depth=2) to {s.get('ref_noise')} relative noise on the object (at most {s['ref_spp']} spp),"
+            f" volumes downsampled {s['downsample']}x.\n\n"
+            "| config | model | gaussian_cone first (s) | warm (s) | reference (s) | rel. RMSE | corrected | FLIP "
             "| CIEDE2000 | ref. noise |\n|---|---|---|---|---|---|---|---|---|---|\n")
     lines = [f"| {r['config']} | {r['model']} | {r['gc_first_s']:.2f} | {r['gc_warm_s']:.2f} | "
              f"{r['volpath_s']:.1f} | {r['rel_rmse']:.3f} | {r['rel_rmse_corrected']:.3f} | {r['flip']:.3f} | "
@@ -79,9 +84,11 @@ def add_parser(sub):
 
     s = sub.add_parser("evaluate", help="every config with gaussian_cone and volpath: times and errors table")
     s.add_argument("configs", nargs="*", help="config names (default: all in configs/)")
-    add_resolution(s, default=64, square=True)
-    s.add_argument("--spp", type=positive_int, default=8)
-    s.add_argument("--ref-spp", type=positive_int, default=512)
+    add_resolution(s, default=256, square=True)
+    s.add_argument("--spp", type=positive_int, default=16)
+    s.add_argument("--ref-spp", type=positive_int, default=65536, help="at most this many reference spp")
+    s.add_argument("--ref-noise", type=float, default=0.02,
+                   help="references' relative noise on the object (default 0.02: the committed references)")
     s.add_argument("--downsample", type=positive_int, default=1)
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     s.add_argument("--out", default=str(RESULTS))
@@ -95,9 +102,11 @@ def _cmd(args) -> int:
     from ..config import list_configs
 
     set_variant(args.variant)
+    if not 0 < args.ref_noise < 1:
+        raise ValueError(f"--ref-noise={args.ref_noise}; accepted: a relative noise in (0, 1), e.g. 0.02")
     rows = evaluate(args.configs or list_configs(), res=args.res, spp=args.spp, ref_spp=args.ref_spp,
-                    downsample=args.downsample, params=_defines(args.define), out=args.out,
+                    ref_noise=args.ref_noise, downsample=args.downsample, params=_defines(args.define), out=args.out,
                     resume=not args.fresh)
-    print(format_table(rows, {"res": args.res, "spp": args.spp, "ref_spp": args.ref_spp,
+    print(format_table(rows, {"res": args.res, "spp": args.spp, "ref_spp": args.ref_spp, "ref_noise": args.ref_noise,
                               "downsample": args.downsample, "params": _defines(args.define)}))
     return 0
