@@ -74,18 +74,3 @@ def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, 
     for _ in range(warm_runs):
         warm = render_timed(scene, integ, spp, seed)
     return first.image, first.seconds, (warm.seconds if warm else None)
-
-
-_MOVED = {"reference_for": "volcone.reference.harness", "reference_payload": "volcone.reference.harness"}
-
-
-def __getattr__(name):
-    # Compatibility for callers not yet switched (reference/distributed.py, some tests): the reference harness
-    # moved up a layer. Only these two names are forwarded, on first use; volcone's library never calls them.
-    if name in _MOVED:
-        import importlib
-        import warnings
-
-        warnings.warn(f"volcone.render.{name} moved to {_MOVED[name]}.{name}", DeprecationWarning, stacklevel=2)
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
