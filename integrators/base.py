@@ -103,7 +103,7 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         environment prefiltered per kind of cone (``prefilter_env``) are cached on their content."""
         read = read_scene(scene, self.plugin)
         grid = read.grid
-        self.cached("alignment", content_key(grid.sigma_t, grid.box_min, grid.box_max),
+        self.cached("alignment", grid.key,
                     lambda: check_grid_alignment(grid, plugin=self.plugin))
         lobes = None
         if read.env is not None and with_lobes:

@@ -63,7 +63,7 @@ def prepare(integ, scene) -> GaussianConeSetup:
                                     shadow_distance=o.shadow_distance, sphere_cones=o.sphere_cones,
                                     with_lobes=not o.emission_absorption, prefilter_env=o.env_prefilter)
     grid = lighting.grid
-    medium_key = content_key(grid.sigma_t, grid.box_min, grid.box_max, o.pyramid_resolution, o.pyramid_mode,
+    medium_key = content_key(grid.key, o.pyramid_resolution, o.pyramid_mode,
                              o.opacity_length, o.empty_space_block)
     voxel = float(min(grid.spacing_xyz))
 

@@ -21,7 +21,6 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .keys import content_key, plugin_key
 from .medium import Box, opaque
 from .scene_lighting import AmbientLobes, MediumGrid, Sun, UnsupportedSceneError, medium_grid, scene_lights
 
@@ -48,14 +47,6 @@ class SceneRead:
     grid: MediumGrid
     env: object
     suns: list
-
-    @property
-    def key(self) -> str:
-        """Changes whenever the medium's extinction, box or phase function, or the lights change."""
-        return content_key(self.grid.sigma_t, self.grid.box_min, self.grid.box_max,
-                           plugin_key(self.grid.medium.phase_function()),
-                           [(s.to_light, s.half_angle_deg, s.power) for s in self.suns],
-                           None if self.env is None else plugin_key(self.env))
 
 
 def read_scene(scene, plugin: str) -> SceneRead:

@@ -18,7 +18,6 @@ import mitsuba as mi
 import numpy as np
 
 from .base import VolconeIntegrator
-from .keys import content_key
 from .march import SHADE_AT, primary_radiance
 from .medium import TAU_OPAQUE
 from .scene_lighting import UnsupportedSceneError
@@ -256,7 +255,7 @@ class SATIntegrator(VolconeIntegrator):
                 raise UnsupportedSceneError(f"{_PLUGIN}: light {s.name!r} has half-angle {s.half_angle_deg} deg; "
                                             "the cuboid construction accepts half-angles below 45 deg")
         g = lt.grid
-        lt.sat = self.cached("sat", content_key(g.sigma_t, g.box_min, g.box_max), lambda: DeviceSAT(g))
+        lt.sat = self.cached("sat", g.key, lambda: DeviceSAT(g))
         lt.cuboids = [cuboid_geometry(s.to_light, s.half_angle_deg) for s in lt.suns]
         return lt
 

@@ -5,6 +5,7 @@ Python floats. Everything that cannot be represented is refused with an error th
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -37,6 +38,14 @@ class MediumGrid:
     @property
     def diagonal(self) -> float:
         return float(np.linalg.norm(np.subtract(self.box_max, self.box_min)))
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Content key of the extinction and its box, hashed once per reading of the scene (a 256^3 grid
+        takes 0.1 s): every precomputation on the grid derives its key from this one."""
+        from .keys import content_key
+
+        return content_key(self.sigma_t, self.box_min, self.box_max)
 
 
 @dataclass

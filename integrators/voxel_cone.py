@@ -161,7 +161,7 @@ class VoxelConeIntegrator(VolconeIntegrator):
         lt = self.scene_lighting(scene, occlusion_distance=self.occlusion_distance,
                                  shadow_distance=self.shadow_distance, sphere_cones=self.sphere_cones)
         g = lt.grid
-        lt.mip = self.cached("mipmap", content_key(g.sigma_t, g.box_min, g.box_max, self.mipmap, self.mip_resolution),
+        lt.mip = self.cached("mipmap", content_key(g.key, self.mipmap, self.mip_resolution),
                              lambda: self._build_mip(lt))
         return lt
 
