@@ -44,8 +44,8 @@ def _env_on_grid(env, width: int, height: int, supersample: int = 2) -> np.ndarr
     flat = d.reshape(-1, 3).astype(np.float32)
     si = dr.zeros(mi.SurfaceInteraction3f, len(flat))
     si.wi = -mi.Vector3f(flat[:, 0], flat[:, 1], flat[:, 2])
-    L = np.array(env.eval(si), np.float64).reshape(3, -1).T if np.array(env.eval(si)).ndim == 2 else \
-        np.repeat(np.array(env.eval(si), np.float64).reshape(-1, 1), 3, 1)
+    v = np.array(env.eval(si), np.float64)
+    L = v.reshape(3, -1).T if v.ndim == 2 else np.repeat(v.reshape(-1, 1), 3, 1)
     s = supersample
     # the sub-texels of one texel lie at nearly the same latitude: their plain mean is the texel's mean
     return L.reshape(height, s, width, s, 3).mean(axis=(1, 3))
