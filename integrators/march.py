@@ -21,11 +21,11 @@ from .medium import coefficients, extinction, one_minus_exp, opaque
 
 
 def leap(occ, ray, t, active, h):
-    """t moved on by whole steps h toward the exit of the empty block it is in (or unchanged)."""
-    if occ is None:
-        return t
-    empty, t_exit = occ.empty_exit(ray, t, active)
-    return dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t)
+    """(t moved on by whole steps h toward the exit of the block of ``occ`` it is in if that block is empty,
+    else unchanged; whether it is empty; the block's majorant; where the ray leaves the block)."""
+    m, t_exit = occ.block(ray, t, active)
+    empty = active & (m <= 0)
+    return dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t), empty, m, t_exit
 
 
 def shorten(seg, kappa, sigma_t):
@@ -77,8 +77,8 @@ def march_steps(medium, ray, t0, t1, active, sampler, inscattered, *, step: floa
         return active & (a < t1) & (T > thr)
 
     def body(a, grid, sig_a, T, L, sampler):
-        a_leap = leap(occ, ray, a, active, h)
         if occ is not None:
+            a_leap = leap(occ, ray, a, active, h)[0]
             leapt = a_leap > a
             grid = dr.select(leapt, a_leap + h, grid)
             if sampled:
@@ -191,9 +191,7 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     def body(t, tau, s_a, x_t, done):
         h_t = h
         if occ is not None:
-            m, t_exit = occ.block(ray, t, active)
-            empty = active & (m <= 0)
-            t_leap = dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t)
+            t_leap, empty, m, t_exit = leap(occ, ray, t, active, h)
             # inside an empty block (its majorant covers the trilinear reach past its faces) sigma_t is 0
             s_a = dr.select(empty, 0.0, s_a)
             t = t_leap

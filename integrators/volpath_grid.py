@@ -1,7 +1,6 @@
 """``volpath_grid``: what ``volpath`` (``max_depth = 2``) computes, with a majorant grid instead of one majorant."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import drjit as dr
