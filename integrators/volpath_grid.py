@@ -7,6 +7,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .lighting import env_radiance
+from .medium import extinction
 from .scene_lighting import UnsupportedSceneError, find_medium, medium_grid
 
 _PLUGIN = "volpath_grid"
@@ -145,17 +147,14 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
     # ------------------------------------------------------------ set-up (host, once per scene)
 
     def _prepare(self, scene) -> GridSetup:
-        shape, medium = _renamed(find_medium, scene)
+        shape, medium = find_medium(scene, _PLUGIN)
         key = (id(scene), id(medium), self.block_size)
         if key != self._key:
             self._setup, self._key = self._build(scene, shape, medium), key
         return self._setup
 
     def _build(self, scene, shape, medium) -> GridSetup:
-        others = [s.id() or s.class_name() for s in scene.shapes() if s.interior_medium() is None]
-        if others:
-            raise UnsupportedSceneError(f"{_PLUGIN}: the scene has shapes without a medium ({', '.join(others)}); "
-                                        "only the medium's cube (null BSDF) is supported")
+        # find_medium (in _prepare) has refused any other shape, naming it
         env = None
         for e in scene.emitters():
             name = "cone_light" if getattr(e, "is_cone_light", False) else _EMITTERS.get(e.class_name())
@@ -164,7 +163,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
                                             "supported: constant, envmap, directional, cone_light")
             if name in ("constant", "envmap"):
                 env = e
-        grid = _renamed(medium_grid, scene)
+        grid = medium_grid(scene, _PLUGIN)
         hi, lo = block_bounds(grid.sigma_t, self.block_size)
         nz, ny, nx = hi.shape
         ext = np.subtract(grid.box_max, grid.box_min)
@@ -189,7 +188,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
 
         L = mi.Color3f(0.0)
         if g.env is not None and not self.hide_emitters:
-            L += _env_radiance(g.env, d, active & ~scattered)
+            L += _escaped(g.env, d, active & ~scattered)
 
         mei = dr.zeros(mi.MediumInteraction3f)
         mei.p = o + t * d
@@ -220,25 +219,13 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
             ds2.d = wo
             ds2.emitter = mi.EmitterPtr(g.env)
             e_pdf = scene.pdf_emitter_direction(mei, ds2, ok)
-            Le = _env_radiance(g.env, wo, ok)
+            Le = _escaped(g.env, wo, ok)
             ok &= dr.any(p_weight * Le > 0)
             T2 = _ratio_track(g, sampler, mei.p, wo, _exit(box, mei.p, wo), ok)
             L += dr.select(ok, albedo * p_weight * Le * (_mis(p_pdf2, e_pdf) * T2), 0.0)
 
         valid = scattered | mi.Bool((g.env is not None) and not self.hide_emitters)
         return mi.Spectrum(L), valid, []
-
-
-def _renamed(fn, scene):
-    """A scene_lighting reader whose errors name this plugin (via its ``plugin`` argument where it has one)."""
-    import inspect
-
-    if "plugin" in inspect.signature(fn).parameters:
-        return fn(scene, plugin=_PLUGIN)
-    try:
-        return fn(scene)
-    except UnsupportedSceneError as e:
-        raise UnsupportedSceneError(f"{_PLUGIN}: " + str(e).split(": ", 1)[-1]) from None
 
 
 def _check_bounds(g: GridSetup, n: int = 1 << 14, seed: int = 3) -> None:
@@ -276,13 +263,6 @@ def _bounds_at(g: GridSetup, p):
     idx = dr.clip(mi.Vector3i(dr.floor(u)), mi.Vector3i(0), mi.Vector3i(g.n_blocks) - 1)
     i = _block_index(g, idx)
     return dr.gather(mi.Float, g.majorant, i), dr.gather(mi.Float, g.minorant, i)
-
-
-def _sigma_t(g: GridSetup, p, active):
-    mei = dr.zeros(mi.MediumInteraction3f)
-    mei.p = p
-    _, _, sig = g.medium.get_scattering_coefficients(mei, active)
-    return sig[0]
 
 
 def _exit(box, p, d):
@@ -356,7 +336,7 @@ def _delta_track(g: GridSetup, sampler, o, d, t0, t1, active):
         # tentative collision: real with probability sigma_t / majorant (always below the block's minimum)
         u = sampler.next_1d(collide) * maj
         sure = u < mnr
-        real = collide & (sure | (u < _sigma_t(g, o + t_c * d, collide & ~sure)))
+        real = collide & (sure | (u < extinction(g.medium, o + t_c * d, collide & ~sure)))
         hit |= real
         t = dr.select(collide, t_c, t)
         tau = dr.select(collide, -dr.log(1.0 - sampler.next_1d(collide & ~real)), tau)
@@ -393,7 +373,7 @@ def _ratio_track(g: GridSetup, sampler, o, d, t1, active):
         collide = run & (t_c < t_end)
         t_new = dr.select(collide, t_c, t_end)
         T *= dr.exp(-mnr * (t_new - t))
-        sig = _sigma_t(g, o + t_c * d, collide)
+        sig = extinction(g.medium, o + t_c * d, collide)
         T = dr.select(collide, T * dr.clip(1.0 - (sig - mnr) / res, 0.0, 1.0), T)
         # Russian roulette on a small transmittance
         roulette = run & (T < _RR_BELOW)
@@ -410,11 +390,9 @@ def _ratio_track(g: GridSetup, sampler, o, d, t1, active):
     return dr.select(active, T, 0.0)
 
 
-def _env_radiance(env, d, active):
-    """Radiance of the environment emitter seen along direction ``d`` (what a ray that escapes collects)."""
-    si = dr.zeros(mi.SurfaceInteraction3f)
-    si.wi = -d
-    return dr.select(active, env.eval(si, active), 0.0)  # eval need not zero inactive lanes
+def _escaped(env, d, active):
+    """Radiance of the environment seen along ``d``, zero on inactive lanes (eval need not zero them)."""
+    return dr.select(active, env_radiance(env, d, active), 0.0)
 
 
 __all__ = ["VolpathGridIntegrator", "block_bounds"]

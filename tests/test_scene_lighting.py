@@ -7,7 +7,7 @@ from helpers import error_chain
 
 PEERS = ("gaussian_cone", "cone_mc", "voxel_cone", "sat", "slice_dos")
 #: the peers that do not render surfaces (gaussian_cone does: tests/test_surfaces.py)
-REFUSE_SURFACES = ("cone_mc", "voxel_cone", "sat", "slice_dos")
+REFUSE_SURFACES = ("cone_mc", "voxel_cone", "sat", "slice_dos", "volpath_grid")
 
 
 def _scene_with(extra: dict):
