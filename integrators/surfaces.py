@@ -22,6 +22,15 @@ The medium's own cones (its AO, sphere and shadow cones from points in the volum
 surfaces with the same hard ray test, along a direction drawn inside the cone when the cone is sampled
 (``cone_sampling``), else along its axis: :meth:`SurfaceLighting.occluding` wraps the integrator's cone_T.
 
+Surfaces inside the medium's box (a cut plane, an isosurface mesh) need nothing else: the camera ray's
+march ends at the first one; a volume point's cone is multiplied by the ray test along its sampled
+direction, and a surface point's cones start at the point, in the medium. The approximation: a cone's
+visibility V and its transmittance T are averaged apart, <V><T> for <V T> (the part of the medium hidden
+behind the surface still attenuates the cone's Gaussians where the ray test passes), and without
+``cone_sampling`` V is a step at the cone's axis. Measured against volpath (tests/test_surfaces.py): a
+plane through a dense core under a sky, the core's mean -1.2 % (+12 % without the ray test); a ball above
+it under sky and sun, +0.0 % (+19 %); configs/engine_cut.toml in the README.
+
 Supported: any Mitsuba shape (rectangle, disk, sphere, cube, obj, ply, ...) whose BSDF reflects only
 diffusely or glossily (``diffuse``, ``roughplastic``, ``roughconductor``, ``principled`` without
 transmission, ``twosided`` of these, ...). Refused by name: BSDFs with a delta lobe (``conductor``,
@@ -93,6 +102,20 @@ def sky_direction(k, n_cones: int, u):
     return mi.Vector3f(r * c, r * s, dr.safe_sqrt(1 - r2))
 
 
+def sky_half_angle_deg(n_cones: int) -> float:
+    """Half-angle of the sky cones (degrees), half that of a cone of a cell's mean solid angle 2 pi / n.
+
+    The cells have equal cosine-weighted measure pi / n: the cone covering the central one (pi sin^2 = pi / n)
+    has asin(1 / sqrt n), 16.8 degrees for 12; the cone of the cells' mean solid angle has acos(1 - 1 / n),
+    23.6 degrees. Each axis is jittered over its cell, so the estimate is unbiased for a thin cone (a ray)
+    and the width only trades noise for a blur of the hemisphere's cosine weighting: the cone prefilters
+    inside its cell, with half the latter angle (11.8 degrees). Measured on the floor under a homogeneous
+    slab against 2 E_3(tau) (12 cones, 4 x 64 spp): at tau 0.5 / 2 +0.05 % / +0.4 % at 3 degrees,
+    -0.1 % / +1.5 % at 11.8, -0.6 % / +1.4 % at 16.8, -1.3 % / +2.9 % at 23.6; engine_floor's floor error
+    against its reference is the same (0.0095-0.0096 at 128x128) from 6 to 16.8 degrees."""
+    return 0.5 * math.degrees(math.acos(1 - 1 / n_cones))
+
+
 def in_cone(axis, half_angle_deg, sample):
     """The direction of a cone that a visibility ray follows: with a 2D ``sample``, the one the sampled cone
     marches its near field along (:func:`.cone_kernels.cell_directions`, the pattern turned by
@@ -107,14 +130,14 @@ class SurfaceLighting:
     the cones traced from a surface point, and their direct lighting. See the module docstring."""
 
     def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
-                 sky_half_angle_deg: float, reach_max: float):
+                 sky_half_angle_deg: float, reach_max: float, sampled_sun_axes: bool = False):
         self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
         self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
         box = lighting.box
         c = 0.5 * (np.array(box.min_xyz) + np.array(box.max_xyz))
         self.centre = mi.Point3f(*(opaque(x) for x in c))
         self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
-        self.reach_max = reach_max
+        self.reach_max, self.sampled_sun_axes = reach_max, sampled_sun_axes
 
     # ------------------------------------------------------------ rays
 
@@ -164,7 +187,14 @@ class SurfaceLighting:
             lit = active & (dr.max(f) > 0)
             ha = self.sun_half_angles[i]
             lit &= self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, sample)), lit)
-            T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
+            if self.sampled_sun_axes and sample is not None:
+                # a single cone's Gaussians along the direction its near field follows (sampled_axes): along
+                # the fixed axis, the far field of a thin cone (r_sigma 8) is a ray that does not average
+                # over the sun's disk, and the shadow's penumbra beyond the near field comes out too hard
+                a = in_cone(d, ha, sample)
+                T = self.cone_T(f"surface_sun{i}", si.p, a, self.reach(si.p, a, ha, lit), lit, None)
+            else:
+                T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
             L += dr.select(lit, E * f * T, 0.0)
@@ -225,10 +255,7 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
                               lambda: mi.load_dict({"type": "scene",
                                                     **{f"surface_{i}": s for i, s in enumerate(shapes)}}))
     reach_max = _reach_max(surf_scene, lt)
-    # the axes are jittered over their cells already: the cone only prefilters inside a cell, with half the
-    # half-angle of a cone of a cell's mean solid angle 2 pi / n (that full cone blurs the hemisphere's
-    # cosine weighting a second time: -5 % on the floor under a slab of optical depth 0.5, -1.4 % at half)
-    sky_ha = 0.5 * math.degrees(math.acos(1 - 1 / n_sky))
+    sky_ha = sky_half_angle_deg(n_sky)
     if o.env_prefilter and needs_prefilter(lt.env):  # the sky's mean over each sky cone (env_filter)
         lt.filtered["surface_sky"] = integ.cached(
             "env_surface_sky", content_key(plugin_key(lt.env), sky_ha),
@@ -259,9 +286,10 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
             # lookups to the edge voxels, volpath's medium is the cube's interior); no occupancy leaping,
             # whose blocks are clamped to the box as well
             return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
-                                      o.split_near_field, None, sample, outside=True)
+                                      o.split_near_field, None, sample, o.sampled_axes, outside=True)
     return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
-                           sky_half_angle_deg=sky_ha, reach_max=reach_max)
+                           sky_half_angle_deg=sky_ha, reach_max=reach_max,
+                           sampled_sun_axes=o.sampled_axes and o.shadow_split == 1)
 
 
 __all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]

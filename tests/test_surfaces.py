@@ -163,9 +163,10 @@ def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, tol):
 def test_floor_and_volume_against_volpath(lights):
     """The cube's soft shadow and AO on the floor, and the volume above it, against volpath (max_depth 2,
     two renders of 1024 spp: their difference gives the reference's noise). Measured at 16x16: the floor's
-    mean within 0.2 %; its shadowed part's within 0.5 % under sky and sun, -2 to -3 % under the sun alone (the
-    penumbra's far side, where the cone's Gaussians take over from its near field: with the near field
-    over the whole cone, -0.4 %); the volume's within 1.5 %."""
+    mean within 0.1 %; its shadowed part's within 0.5 % under the sky and under sky and sun, -1.1 % under
+    the sun alone (the penumbra's far side, where the cone's Gaussians take over from its near field; -2 to
+    -3 % with the Gaussians along the fixed axis instead of the sampled direction); the volume's within
+    1.2 %."""
     scene = floor_scene(lights, res=16)
     core = box_pixels(scene)
     r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
@@ -183,6 +184,41 @@ def test_floor_and_volume_against_volpath(lights):
         print(f"{lights} {name}: mean {bias:+.4f}, MAE {mae / R.mean():.4f} (reference noise {noise / R.mean():.4f})")
         tol = {"floor": 0.01, "shadow": 0.04, "volume": 0.03}[name]
         assert abs(bias) < tol and mae < 1.5 * noise + tol * R.mean()
+
+
+INSIDE = {"cut": {"cut": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
+                          "to_world": None}},  # z = 0.02 over the box's whole section: through the core
+          "ball": {"ball": {"type": "sphere", "radius": 0.1, "center": [-0.12, 0.12, 0.36],
+                            "bsdf": {"type": "diffuse", "reflectance": 0.5}}}}  # above the core, in the margin
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("inside,lights", [("cut", ("sky",)), ("ball", ("sky", "sun"))])
+def test_surfaces_inside_the_box_occlude_the_cones(inside, lights, monkeypatch):
+    """A plane cutting the medium's core (the sky below it hidden from the core's upper half) and a ball in
+    the box above the core (its sun shadow and sky occlusion on the core), against volpath (max_depth 2):
+    the core's pixels. Measured at 32x32: the core's mean -1.2 % (cut, sky) and +0.0 % (ball, sky and sun),
+    against +12 % and +19 % with the surfaces' ray test left out of the medium's cones (the test checks
+    that it would see that)."""
+    import mitsuba as mi
+
+    from volcone.integrators.surfaces import SurfaceLighting
+
+    extra = {k: dict(v) for k, v in INSIDE[inside].items()}
+    if inside == "cut":
+        extra["cut"]["to_world"] = mi.ScalarTransform4f().translate([0, 0, 0.02]).scale(0.5)
+    scene = floor_scene(lights, res=32, extra=extra)
+    core = box_pixels(scene)
+    r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
+    ref, ours = 0.5 * (r1 + r2), render_with("gaussian_cone", scene, spp=128, hide_emitters=True)
+    bias = ours[core].mean() / ref[core].mean() - 1
+    noise = np.abs(r1[core] - r2[core]).mean() / 2 / ref[core].mean()
+    monkeypatch.setattr(SurfaceLighting, "occluding", lambda self, cone_T, sample=None: cone_T)
+    unoccluded = render_with("gaussian_cone", scene, spp=128, hide_emitters=True)[core].mean() / ref[core].mean() - 1
+    print(f"{inside} {lights}: core ({core.sum()} px) mean {bias:+.4f} (reference noise {noise:.4f}), "
+          f"without the cones' ray test {unoccluded:+.4f}")
+    assert abs(bias) < 0.03 and unoccluded > 0.1
+    assert np.abs(ours - ref).mean() < 0.02 * ref.mean()
 
 
 # ---------------------------------------------------------------- configs
