@@ -1,49 +1,183 @@
-"""gaussian_cone against the volpath ground truth on small versions of real configs (AO, shadows, both).
+"""gaussian_cone against the committed volpath references of real configs (AO, shadows, both; dense and moderate).
 
-References: tests/references (volpath max_depth=2, 1024 spp, 32x32, volumes downsampled 4x; gaussian_cone at 64 spp), made by
-tests/make_references.py; a missing or stale one is rendered here (a few minutes). The error measure is the
-relative RMSE corrected for the reference's own noise. Thresholds were set from measured values (README,
-"Accuracy") with a margin of about 15 % for the cone's own pixel noise; they are never to be loosened.
+The reference of each config is its committed 256x256 volpath (max_depth=2) reference box-downsampled 4x to
+RES (exact: every scene uses the box filter), about 0.5 % noise on the object; it is loaded, never rendered
+here. gaussian_cone renders the config at full volume resolution with its own multijitter sampler (SPP per
+preset, seed 0; the medium's pyramid built once per config and pyramid mode: the file takes about 110 s on 2
+busy cores). The error is the relative RMSE on the whole image corrected for the reference's noise
+(metrics.all_metrics "rel_rmse_corrected"); ``pytest -s`` prints the table.
+
+THRESHOLDS are the errors measured at seed 0 plus a margin for gaussian_cone's own pixel noise (three standard
+deviations of the error over seeds, estimated from the renders at seeds 0 and 1: ``python3
+tests/test_accuracy.py`` prints both errors and the margin, see :func:`seed_margin`); never to be loosened.
 """
+from __future__ import annotations
+
+import functools
+
 import numpy as np
 import pytest
 
-from make_references import ACCURACY_CASES, ACCURACY_RES, reference, small_config
+pytestmark = pytest.mark.slow  # full-resolution volumes: a pyramid build per config and preset kind (seconds)
 
-pytestmark = pytest.mark.slow  # gaussian_cone at 64 spp on real configs; a missing reference is rendered (minutes)
-
-# measured relative RMSE (noise-corrected) at the time the thresholds were set, per preset
-THRESHOLDS = {  # measured x 1.15 at 64 spp with the configs' multijitter sampler (paper 1.734 / 1.543 / 0.931
-    # since it filters the opacity of one voxel (these small configs have voxels of 2-4 world units; 1.332 /
-    # 1.085 / 0.682 with the per-world-unit opacity, opacity_length="unit");
-    # improved 0.119 / 0.077 / 0.085; sampled 0.055 / 0.063 / 0.021 (0.089 / 0.063 / 0.050 before its Gaussians
-    # followed the sampled directions with a near field to 8 sigma_0 and r_c = 8 sigma; bonsai x 1.3, its
-    # error being a third of the reference's noise); accurate 0.360 / 0.090 / 0.200)
-    ("vis_male", "paper"): 1.99, ("engine", "paper"): 1.77, ("bonsai", "paper"): 1.07,
-    ("vis_male", "improved"): 0.137, ("engine", "improved"): 0.089, ("bonsai", "improved"): 0.098,
-    ("vis_male", "sampled"): 0.063, ("engine", "sampled"): 0.072, ("bonsai", "sampled"): 0.028,
-    ("vis_male", "accurate"): 0.414, ("engine", "accurate"): 0.104, ("bonsai", "accurate"): 0.23,
+CASES = {  # config: lighting model
+    "vis_male": "ao", "engine": "shadow", "bonsai": "both",
+    "vis_male_moderate": "ao", "engine_moderate": "shadow", "bonsai_moderate": "both",
 }
+RES = (64, 64)
+#: samples per pixel (counts the multijitter sampler keeps; it rounds others up), each preset's so that its
+#: cone noise is below its error (``python3 tests/test_accuracy.py`` prints both)
+SPP = {"paper": 4, "improved": 16, "sampled": 144, "accurate": 36}
+#: (config, preset) pairs against a threshold: paper and sampled on every config (for the comparison),
+#: improved and accurate on one config of each lighting model, dense and moderate between them
+_EXTRA = {"vis_male": "improved", "engine_moderate": "improved", "bonsai": "improved",
+          "vis_male_moderate": "accurate", "engine": "accurate", "bonsai_moderate": "accurate"}
+MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # by config: one scene at a time
+
+#: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4
+THRESHOLDS = {
+    ("vis_male", "sampled"): 0.0484, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
+    ("engine", "sampled"): 0.0431, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
+    ("bonsai", "sampled"): 0.0438, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
+    ("vis_male_moderate", "sampled"): 0.0184, ("vis_male_moderate", "paper"): 0.8057,
+    ("vis_male_moderate", "accurate"): 0.1679,
+    ("engine_moderate", "sampled"): 0.0269, ("engine_moderate", "paper"): 0.7849,
+    ("engine_moderate", "improved"): 0.1183,
+    ("bonsai_moderate", "sampled"): 0.0277, ("bonsai_moderate", "paper"): 0.4485,
+    ("bonsai_moderate", "accurate"): 0.2387,
+}
+#: how far below the error the reference's noise (on the whole image, as the error) must be: 3x, except for
+#: the default on the moderate configs, whose errors (1.8-2.7 %) are 1.8-2.5x the noise of the least noisy
+#: reference there is (the 256x256 one averaged down 4x; 0.8-1.3 % on the whole image, 0.5 % on the object).
+#: The corrected error still holds there: it subtracts mean(stderr^2), a third of the squared error at
+#: most, and that mean over 12288 pixel values of stderr^2 estimated from 26-61 batches is known to < 1 %.
+REF_NOISE_RATIO = {(c, "sampled"): 1.5 for c in ("vis_male_moderate", "engine_moderate", "bonsai_moderate")}
 
 
-def _errors(name, preset):
+def _no_render(*args, **kwargs):
+    raise AssertionError("test_accuracy: no committed 256x256 reference for this config (make one with "
+                         "`volcone reference CONFIG --res 256 256 --noise 0.02 --commit`); the tests never "
+                         "render one")
+
+
+@functools.lru_cache(maxsize=None)
+def _reference(name):
+    """(config, its committed 256x256 reference box-downsampled to RES); fails rather than render one."""
+    from volcone.config import load_config
+    from volcone.reference import groundtruth
+    from volcone.reference.harness import default_estimator, reference_for
+
+    cfg = load_config(name)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(groundtruth, "render_reference", _no_render)
+        ref = reference_for(cfg, resolution=RES, target_rel_noise=0.02, noise_region="object",
+                            estimator=default_estimator(cfg), progress=False)
+    return cfg, ref
+
+
+@functools.lru_cache(maxsize=1)  # a full-resolution volume's scene and pyramids: one config at a time
+def _scene(name):
+    from volcone.scene import load_scene
+
+    cfg, _ = _reference(name)
+    return load_scene(cfg, resolution=RES, integrator=None)
+
+
+_pyramids: dict = {}  # (config, pyramid mode) -> the pyramid slot of an integrator that rendered it
+
+
+@functools.lru_cache(maxsize=None)  # 64x64 images: the comparison and the margins reuse them
+def render(name, preset, seed=0) -> np.ndarray:
+    """gaussian_cone's image of config ``name`` with ``preset`` at RES, SPP[preset], ``seed``: (h, w, 3).
+
+    The pyramid of the medium (seconds per full-resolution volume) is handed on between the integrators of
+    the same config and pyramid mode (the integrator checks the slot's key and rebuilds it if it differs)."""
+    import mitsuba as mi
+
+    from volcone.integrators.gaussian_options import PRESETS as CONE_PRESETS
+    from volcone.scene import integrator_dict
+
+    cfg, _ = _reference(name)
+    integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", preset=preset))
+    slot = (name, CONE_PRESETS[preset].pyramid_mode)
+    for other in [k for k in _pyramids if k[0] != name]:
+        del _pyramids[other]
+    if slot in _pyramids:  # the integrator's cache slot (key, value): a changed key rebuilds it
+        integ._cache["pyramid"] = _pyramids[slot]
+    img = np.array(mi.render(_scene(name), integrator=integ, spp=SPP[preset], seed=seed), np.float64)[..., :3]
+    _pyramids[slot] = integ._cache["pyramid"]
+    img.flags.writeable = False
+    return img
+
+
+@functools.lru_cache(maxsize=None)
+def errors(name, preset, seed=0) -> dict:
+    """metrics.all_metrics of :func:`render` against the config's reference."""
     from volcone.reference.metrics import all_metrics
-    from volcone.render import render_config
 
-    ref = reference(name)
-    img, _, _ = render_config(small_config(name), "gaussian_cone", spp=64, resolution=ACCURACY_RES,
-                              params={"preset": preset}, warm_runs=0)
+    _, ref = _reference(name)
+    img = render(name, preset, seed)
     assert np.all(np.isfinite(img)) and img.min() >= 0
-    return all_metrics(img, ref.mean, ref.stderr), ref
+    return all_metrics(img, ref.mean, ref.stderr)
 
 
-@pytest.mark.parametrize("name", list(ACCURACY_CASES))
-@pytest.mark.parametrize("preset", ["paper", "improved", "sampled", "accurate"])
-def test_relative_rmse_against_volpath(name, preset):
-    m, ref = _errors(name, preset)
-    print(f"{name} ({ACCURACY_CASES[name]}) {preset}: rel RMSE {m['rel_rmse']:.3f}, corrected "
-          f"{m['rel_rmse_corrected']:.3f}, ref noise {m['ref_rel_noise']:.3f}")
-    assert m["ref_rel_noise"] < 0.1  # the ground truth's own noise is known and small against the errors
+def seed_margin(name, preset) -> dict:
+    """The errors at seeds 0 and 1 and three standard deviations of the error over seeds (the margin).
+
+    With x = mu + n the image (n the cone's pixel noise, variance v per pixel) and r the reference,
+    E^2 = mean((x - r)^2) - mean(stderr^2) has the variance sum(4 b^2 v + 2 v^2) / N^2 over seeds (b = mu - r,
+    N values); v = (x0 - x1)^2 / 2 and b = (x0 + x1) / 2 - r from the two renders; sd(E) = sd(E^2) / (2 E).
+    """
+    _, ref = _reference(name)
+    x0, x1 = render(name, preset, 0), render(name, preset, 1)
+    v = 0.5 * (x0 - x1) ** 2
+    b = 0.5 * (x0 + x1) - ref.mean
+    mean_ref = float(np.mean(ref.mean))
+    sd_e2 = np.sqrt(np.sum(4 * b ** 2 * v + 2 * v ** 2)) / b.size / mean_ref ** 2
+    e0, e1 = errors(name, preset, 0)["rel_rmse_corrected"], errors(name, preset, 1)["rel_rmse_corrected"]
+    noise = float(np.sqrt(np.mean(v)) / mean_ref)
+    return {"e0": e0, "e1": e1, "margin": 3 * sd_e2 / (2 * e0), "cone_noise": noise}
+
+
+@pytest.fixture(scope="module")
+def table():
+    rows = {}
+    yield rows
+    print("\n| config (model) | preset | spp | error | reference noise | error / noise |\n|---|---|---|---|---|---|")
+    for (name, preset), m in rows.items():
+        print(f"| {name} ({CASES[name]}) | {preset} | {SPP[preset]} | {m['rel_rmse_corrected']:.3f} | "
+              f"{m['ref_rel_noise']:.4f} | {m['rel_rmse_corrected'] / m['ref_rel_noise']:.1f} |")
+
+
+def test_references_are_committed_ones():
+    """Every reference is a committed 256x256 one averaged down 4x, nothing rendered here."""
+    for name in CASES:
+        _, ref = _reference(name)
+        assert ref.meta["downsampled_from"]["factor"] == 4 and ref.meta["downsampled_from"]["shape"] == [256, 256]
+        assert ref.mean.shape == (RES[1], RES[0], 3) and ref.meta["rel_noise_fg"] < 0.006
+
+
+@pytest.mark.parametrize("name, preset", MEASURED)
+def test_relative_rmse_against_volpath(name, preset, table):
+    m = errors(name, preset)
+    table[(name, preset)] = m
+    err, noise = m["rel_rmse_corrected"], m["ref_rel_noise"]
+    assert noise < err / REF_NOISE_RATIO.get((name, preset), 3)  # the reference's noise is below the error
     limit = THRESHOLDS.get((name, preset))
-    assert limit is not None, f"no threshold measured yet for {name}/{preset}: {m['rel_rmse_corrected']:.3f}"
-    assert m["rel_rmse_corrected"] <= limit
+    assert limit is not None, f"no threshold measured yet for {name}/{preset}: {err:.4f}"
+    assert err <= limit
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_sampled_more_accurate_than_paper(name):
+    assert errors(name, "sampled")["rel_rmse_corrected"] < errors(name, "paper")["rel_rmse_corrected"]
+
+
+if __name__ == "__main__":  # the margins of THRESHOLDS: every measured case at seeds 0 and 1
+    import volcone
+
+    volcone.set_variant()
+    for name, preset in MEASURED:
+        s = seed_margin(name, preset)
+        print(f"{name} {preset}: error {s['e0']:.4f} (seed 1: {s['e1']:.4f}), margin {s['margin']:.4f}, "
+              f"cone pixel noise {s['cone_noise']:.4f}, threshold {s['e0'] + s['margin']:.4f}", flush=True)
