@@ -66,7 +66,8 @@ from ..images import _json_default  # numpy scalars/arrays and paths as JSON
 
 __all__ = ["Reference", "CacheError", "CacheWarning", "reference_key", "render_reference", "load_reference",
            "integrator_dict", "default_cache_root", "committed_root", "commit_reference", "list_references",
-           "object_mask", "rel_noise_object", "estimator_name", "ESTIMATORS",
+           "object_mask", "rel_noise_object", "estimator_name", "downsample_reference", "committed_downsampled",
+           "ESTIMATORS",
            "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
 
 STATE_FILE = "state.npz"
@@ -84,6 +85,8 @@ ESTIMATORS = {"volpath": "volpath", "grid": "volpath_grid", "volpath_grid": "vol
 #: The object: pixels above this fraction of the 99th percentile of the mean (over RGB).
 OBJECT_THRESHOLD, OBJECT_PERCENTILE = 0.02, 99.0
 NOISE_REGIONS = ("image", "object")
+#: Batches needed before a noise-based stopping rule applies.
+MIN_BATCHES = 8
 
 
 class CacheError(ValueError):
@@ -474,7 +477,7 @@ def _check_args(spp_per_batch, max_spp, target_rel_noise, min_batches, max_time_
 
 def render_reference(scene_fn: Callable[[], Any], key_payload: Mapping, cache_root: str | os.PathLike | None = None,
                      spp_per_batch: int = 64, max_spp: int = 4096, target_rel_noise: float | None = None,
-                     min_batches: int = 8, max_time_s: float | None = None, hide_emitters: bool = True,
+                     min_batches: int = MIN_BATCHES, max_time_s: float | None = None, hide_emitters: bool = True,
                      progress: bool = True, seed_base: int = 0, estimator: str = "volpath",
                      noise_region: str = "image", committed: str | os.PathLike | None = None) -> Reference:
     """Render (or load, or continue) the single-scattering (``max_depth = 2``) reference of a scene.
@@ -684,6 +687,53 @@ def _committed_reference(committed, key: str, max_spp: int, target_rel_noise: fl
         return None
     ref = load_reference(Path(committed) / key)
     return ref if _satisfies(ref.meta, max_spp, target_rel_noise, min_batches, noise_region) else None
+
+
+def downsample_reference(ref: Reference, factor: int) -> Reference:
+    """``ref`` at 1/``factor`` of its resolution: the mean of each ``factor`` x ``factor`` block of pixels.
+
+    Exact for the box reconstruction filter every volcone scene uses: a pixel of the coarse image is the
+    average of the radiance over its area, which is the average of its sub-pixels' averages. The standard
+    error of a block mean is sqrt(sum stderr^2) / factor^2 (the sub-pixels' estimates are independent), so
+    the relative noise falls by about ``factor``. ``meta``: ``shape``, ``spp`` (samples per coarse pixel),
+    the noise figures and ``downsampled_from`` ({"key", "factor", "shape"}) updated; ``path`` is the source's.
+    """
+    f = int(factor)
+    h, w = ref.mean.shape[:2]
+    if f < 1 or h % f or w % f:
+        raise ValueError(f"downsample_reference: factor {factor!r} must be an int >= 1 dividing the "
+                         f"reference's {w}x{h} pixels")
+    if f == 1:
+        return ref
+
+    def blocks(a):
+        return np.asarray(a, np.float64).reshape(h // f, f, w // f, f, -1)
+
+    mean = blocks(ref.mean).mean(axis=(1, 3))
+    stderr = np.sqrt((blocks(ref.stderr) ** 2).sum(axis=(1, 3))) / (f * f)
+    meta = dict(ref.meta)
+    meta.update({"shape": [h // f, w // f, int(mean.shape[-1])], "spp": int(ref.meta["spp"]) * f * f,
+                 "rel_noise": _rel_noise(mean, stderr), "rel_noise_fg": rel_noise_object(mean, stderr),
+                 "mean_value": float(np.mean(mean)),
+                 "downsampled_from": {"key": ref.key, "factor": f, "shape": [h, w]}})
+    return Reference(mean.astype(np.float32), stderr.astype(np.float32), meta, ref.path)
+
+
+def committed_downsampled(committed, keys_by_factor: Mapping[int, str], max_spp: int,
+                          target_rel_noise: float | None, min_batches: int,
+                          noise_region: str = "image") -> Reference | None:
+    """Of the committed references of ``{factor: key}``, box-downsampled by their factor
+    (:func:`downsample_reference`), the least noisy on ``noise_region`` that satisfies the stopping rule;
+    else None."""
+    found = []
+    for factor, key in sorted(keys_by_factor.items()):
+        if committed is None or not (Path(committed) / key / META_FILE).is_file():
+            continue
+        ref = downsample_reference(load_reference(Path(committed) / key), factor)
+        noise = ref.meta["rel_noise_fg" if noise_region == "object" else "rel_noise"]
+        if noise is not None and _satisfies(ref.meta, max_spp, target_rel_noise, min_batches, noise_region):
+            found.append((noise, factor, ref))
+    return min(found, key=lambda t: t[:2])[2] if found else None
 
 
 def _write_exr_half(path: Path, rgb: np.ndarray, tag: dict) -> None:

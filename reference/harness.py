@@ -48,15 +48,25 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
     from volcone.paths import cache_dir
     from volcone.scene import load_scene
 
-    from .groundtruth import committed_root, render_reference
+    from .groundtruth import MIN_BATCHES, committed_downsampled, committed_root, reference_key, render_reference
 
     res = tuple(resolution or cfg.camera["resolution"])
     r = cfg.reference
+    spp_per_batch = spp_per_batch or r["spp_per_batch"]
+    max_spp = max_spp or r["max_spp"]
+    target_rel_noise = target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)
+    hide = bool(cfg.lighting["hide_emitters"])
+    if use_committed and cache_root is None:  # a committed reference at 2x or 4x, averaged down: exact (box
+        # filter) and about 2-4x less noisy than one rendered at this size
+        keys = {f: reference_key(reference_payload(cfg, (res[0] * f, res[1] * f)), hide_emitters=hide,
+                                 spp_per_batch=spp_per_batch, estimator=estimator) for f in (2, 4)}
+        hit = committed_downsampled(committed_root(), keys, max_spp, target_rel_noise, MIN_BATCHES, noise_region)
+        if hit is not None:
+            return hit
     return render_reference(
         lambda: load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent"),
         reference_payload(cfg, res),
         cache_root=cache_root or (cache_dir() / "reference"),
-        spp_per_batch=spp_per_batch or r["spp_per_batch"], max_spp=max_spp or r["max_spp"],
-        target_rel_noise=(target_rel_noise if target_rel_noise is not None else (r["target_rel_noise"] or None)),
-        max_time_s=max_time_s, hide_emitters=bool(cfg.lighting["hide_emitters"]), progress=progress,
+        spp_per_batch=spp_per_batch, max_spp=max_spp, target_rel_noise=target_rel_noise,
+        max_time_s=max_time_s, hide_emitters=hide, progress=progress,
         estimator=estimator, noise_region=noise_region, committed=committed_root() if use_committed else None)

@@ -174,6 +174,18 @@ def relative_noise_corrected_rmse(a: Any, ref: Any, ref_stderr: Any) -> float:
     return noise_corrected_rmse(a, ref, ref_stderr) / _mean_ref(_pair(a, ref)[1])
 
 
+def relative_noise_corrected_rmse_on(a: Any, ref: Any, ref_stderr: Any, mask: Any) -> float:
+    """:func:`relative_noise_corrected_rmse` over the pixels where the (h, w) bool ``mask`` is true (the
+    object, say), relative to the mean of the reference there."""
+    x, r = _pair(a, ref)
+    s = _stderr_like(ref_stderr, r)
+    m = np.asarray(mask, bool)
+    if m.shape != r.shape[:2] or not m.any():
+        raise ValueError(f"relative_noise_corrected_rmse_on: mask of shape {m.shape} with {int(m.sum())} pixels "
+                         f"set; accepted: an (h, w) = {r.shape[:2]} bool array with at least one")
+    return noise_corrected_rmse(x[m][None], r[m][None], s[m][None]) / _mean_ref(r[m])
+
+
 def relative_error_map(a: Any, ref: Any) -> np.ndarray:
     """Per-pixel luminance of |a - ref| divided by mean(ref) (h, w): the error maps' quantity."""
     x, r = _pair(a, ref)

@@ -378,6 +378,57 @@ def test_committed_references_are_listed_and_used(tmp_path):
 
 
 
+def test_downsampling_averages_blocks_and_their_standard_errors():
+    rng = np.random.default_rng(1)
+    mean = rng.uniform(0.5, 1.5, (8, 12, 3)).astype(np.float32)
+    stderr = np.full_like(mean, 0.1)
+    meta = {"key": "k" * 16, "spp": 16, "shape": [8, 12, 3], "rel_noise": gt._rel_noise(mean, stderr)}
+    ref = gt.Reference(mean, stderr, meta, None)
+    half = gt.downsample_reference(ref, 2)
+    assert half.mean.shape == (4, 6, 3) and half.meta["shape"] == [4, 6, 3] and half.meta["spp"] == 64
+    np.testing.assert_allclose(half.mean[1, 2], mean[2:4, 4:6].mean(axis=(0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(half.stderr, 0.05, rtol=1e-6)  # sqrt(4 x 0.1^2) / 4
+    assert half.meta["rel_noise"] == pytest.approx(meta["rel_noise"] / 2, rel=0.05)
+    assert half.meta["downsampled_from"] == {"key": "k" * 16, "factor": 2, "shape": [8, 12]}
+    assert gt.downsample_reference(ref, 1) is ref
+    with pytest.raises(ValueError, match="factor 3 .* dividing the reference's 12x8"):
+        gt.downsample_reference(ref, 3)
+
+
+def test_a_downsampled_reference_is_the_coarse_render(tmp_path):
+    """With the box filter, the 2x2 block means of a 16x16 reference estimate the same image as an 8x8 render:
+    per-pixel z-scores of their difference are standard normal (a 1 % bias on these 64 pixels would not
+    be: the noise is 0.4 %)."""
+    fine, _ = run(tmp_path / "fine", res=16, max_spp=2048, spp_per_batch=128)
+    coarse, _ = run(tmp_path / "coarse", res=8, max_spp=1024, spp_per_batch=128)
+    half = gt.downsample_reference(fine, 2)
+    z = (half.mean - coarse.mean) / np.sqrt(half.stderr ** 2 + coarse.stderr ** 2)
+    assert abs(float(z.mean())) < 4 / np.sqrt(z.size) and 0.6 < float(z.std()) < 1.4
+    ratio = half.mean.mean() / coarse.mean.mean()
+    assert abs(ratio - 1) < 3 * np.sqrt(np.mean(half.stderr ** 2 + coarse.stderr ** 2) / z.size) / coarse.mean.mean()
+
+
+def test_committed_references_at_twice_the_size_are_averaged_down(tmp_path, monkeypatch):
+    """reference_for takes a committed reference at 2x or 4x the asked size, box-downsampled, the least noisy
+    one that meets the noise asked, without rendering."""
+    from test_bad_input import SMALL_TOML
+
+    from volcone.config import load_config
+    from volcone.reference.harness import reference_for
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(gt, "committed_root", lambda: tmp_path / "committed")
+    (tmp_path / "tiny.toml").write_text(SMALL_TOML)
+    cfg = load_config(tmp_path / "tiny.toml")
+    for res in (8, 16):
+        gt.commit_reference(reference_for(cfg, resolution=(res, res), max_spp=64, spp_per_batch=8, progress=False),
+                            tmp_path / "committed")
+    monkeypatch.setattr(gt, "_render_batch", lambda *a: pytest.fail("rendered instead of averaging down"))
+    ref = reference_for(cfg, resolution=(4, 4), max_spp=64, spp_per_batch=8, progress=False)
+    assert ref.mean.shape == (4, 4, 3) and ref.meta["downsampled_from"]["factor"] == 4  # less noisy than 2x
+    assert ref.meta["spp"] == 64 * 16
+
+
 def test_cli_reference_estimator_and_list_json(tmp_path, monkeypatch, capsys):
     """`volcone reference CONFIG --estimator grid` records its estimator; `--list --json` prints one object per
     reference with the keys config, width, height, spp, rel_noise_fg, estimator."""

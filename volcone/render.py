@@ -17,12 +17,14 @@ __all__ = ["Timed", "render_timed", "render_config"]
 @dataclass
 class Timed:
     """One render: ``image`` (h, w, 3) float32 linear RGB, wall ``seconds`` (evaluation and sync included),
-    and ``compile_seconds``: Dr.Jit's code generation and LLVM/PTX compilation of kernels not found in its
-    cache (None unless asked for)."""
+    ``compile_seconds``: Dr.Jit's code generation and LLVM/PTX compilation of kernels not found in its
+    cache (None unless asked for), and ``cpu_seconds``: the process's CPU time over the same span, all
+    threads (on a machine shared with other work, a steadier measure of cost than the wall clock)."""
 
     image: np.ndarray
     seconds: float
     compile_seconds: float | None = None
+    cpu_seconds: float | None = None
 
 
 def render_timed(scene, integrator=None, spp: int = 0, seed: int = 0, sensor: int = 0,
@@ -40,11 +42,11 @@ def render_timed(scene, integrator=None, spp: int = 0, seed: int = 0, sensor: in
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()  # clears it
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         img = mi.render(scene, integrator=integrator, spp=spp, seed=seed, sensor=sensor)
         dr.eval(img)
         dr.sync_thread()
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         hist = dr.kernel_history() if compile_time else []
         if compile_time:
@@ -53,7 +55,7 @@ def render_timed(scene, integrator=None, spp: int = 0, seed: int = 0, sensor: in
     if compile_time:
         compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist
                         if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit", True)) / 1000.0
-    return Timed(np.array(img, dtype=np.float32)[..., :3], seconds, compile_s)
+    return Timed(np.array(img, dtype=np.float32)[..., :3], seconds, compile_s, cpu)
 
 
 def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, resolution=None,
