@@ -15,7 +15,7 @@ from .base import VolconeIntegrator
 from .cone_kernels import cone_transmittance
 from .gaussian_options import PRESETS, read_options
 from .gaussian_setup import GaussianConeSetup, prepare
-from .march import box_span, march_quantiles, march_steps
+from .march import box_span, march_quantiles, march_steps, stratified_1d
 from .medium import R2, opaque
 from .scene_lighting import UnsupportedSceneError
 from .surfaces import surface_setup
@@ -104,6 +104,11 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - shading_points
        - |int|
        - K, the number of shading points per pixel sample with ``shading=sampled``: 1..256. (Default: preset's)
+     * - stratify
+       - |bool|
+       - With ``shading=sampled`` under Mitsuba's ``independent`` sampler, stratify the quantile offset over
+         each pixel's samples by their index (the ``multijitter`` and other stratifying samplers do it
+         themselves; unbiased either way). (Default: true)
      * - opacity_length
        - |string|
        - With ``pyramid_mode=opacity``: filter the opacity of one ``voxel`` of the base level (unit-independent)
@@ -230,7 +235,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if o.shading == "sampled":
             # one stratification offset per pixel sample; the cones' 2D sample follows the R2 sequence over
             # the points of one pixel sample
-            xi = sampler.next_1d(active)
+            n = dr.width(ray.d.x)
+            xi = stratified_1d(sampler, active, n) if o.stratify else sampler.next_1d(active)
             u0 = sampler.next_2d(active) if o.cone_sampling else None
 
             def lit_at(p, wi, lit, k):

@@ -42,6 +42,7 @@ class GaussianConeOptions:
     max_step_depth: float = 0.5
     shading: str = "sampled"
     shading_points: int = 2
+    stratify: bool = True
     empty_space_block: int = 8
     majorant_step: float = 0.0
     # object space, the benchmark floor, the background
@@ -121,6 +122,7 @@ _READERS = {
     "max_step_depth": ("float", dict(lo=1e-3)),
     "shading": ("choice", dict(allowed=("steps", "sampled"))),
     "shading_points": ("int", dict(lo=1, hi=256)),
+    "stratify": ("bool", {}),
     "empty_space_block": ("int", dict(lo=0, hi=256)),
     "majorant_step": ("float", dict(lo=0.0, hi=4.0)),
     "light_cache": ("int", dict(lo=0, hi=1024)),

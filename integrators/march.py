@@ -238,6 +238,31 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     return t, tau, x_t, done
 
 
+def _sample_index(sampler, width: int):
+    """(index of each lane's sample within its pixel, spp), or None where the integrator should not
+    stratify: the scene's sampler already does (anything but ``independent``), or the wavefront is not
+    whole pixels of spp samples. Mitsuba's ``render`` lays a pass out pixel by pixel, spp samples each, so
+    the index is the lane mod spp; under any other layout the strata would be assigned differently, which
+    keeps the estimate unbiased and only loses the stratification."""
+    spp = sampler.sample_count()
+    if sampler.class_name() != "IndependentSampler" or spp < 2 or width % spp:
+        return None
+    return dr.arange(mi.UInt32, width) % dr.opaque(mi.UInt32, spp), spp
+
+
+def stratified_1d(sampler, active, width: int):
+    """One uniform number per pixel sample, stratified over the pixel's samples whatever the sampler: the
+    scene's own where it stratifies (``multijitter``, ``stratified``, ...), and under Mitsuba's
+    ``independent`` (s + u) / spp, s the sample's index within its pixel (:func:`_sample_index`):
+    stratified sampling, unbiased."""
+    u = sampler.next_1d(active)
+    si = _sample_index(sampler, width)
+    if si is None:
+        return u
+    s, spp = si
+    return (mi.Float(s) + u) * opaque(1.0 / spp)
+
+
 def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
                     termination: float, kappa=None, occ=None, majorant_step=None):
     """``n_points`` lighting evaluations along the ray, at depths drawn from its scattering distribution.
@@ -278,4 +303,4 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
 
 
 __all__ = ["SHADE_AT", "leap", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
-           "optical_depth", "march_quantiles"]
+           "optical_depth", "march_quantiles", "stratified_1d"]

@@ -1,19 +1,24 @@
-"""``volcone bench``: run time against error, for gaussian_cone over its knobs and for volpath at growing spp.
+"""``volcone bench``: run time against error, gaussian_cone against the unbiased estimators, at equal error.
 
 Per config, all in one run on this machine (ratios are what counts; absolute times are noisy):
 
-- the volpath reference (cached, many spp) gives the error of everything else: relative RMSE corrected
-  for the reference's own noise;
-- gaussian_cone variants (preset, split, step, pyramid resolution, image or object space): first render
-  (set-up, precomputation, kernel compilation; the compile time itself from Dr.Jit's kernel history; a
-  kernel already in Dr.Jit's on-disk cache from an earlier run counts as compiled) and warm render time
-  (best of 3, the least disturbed by other work);
-- volpath at growing spp with seeds disjoint from the reference: its error falls as k / sqrt(time); the
-  fit gives the time volpath needs to reach each variant's error, and the equal-error speedup;
-- emission-absorption alone (the paper's fixed-step march, no lighting) as the floor: AO / EA and
-  AO+shadow / EA cost ratios.
+- the reference: the config's committed low-noise reference (box-downsampled at 128x128: 1 % noise on the
+  object), or one rendered to ``ref_noise`` on the object; every error is the relative RMSE on the object
+  (pixels above 2 % of the reference's 99th percentile), corrected for the reference's own noise;
+- the unbiased estimators, volpath (``max_depth`` 2, Mitsuba's) and volpath_grid (volcone's, the same
+  expectation with a majorant grid), at growing spp with seeds disjoint from the reference's. Their error is
+  their noise, err^2 = s^2 / spp, and their time t = t0 + c spp: the time they need to reach an error e is
+  taken as c s^2 / e^2 (s^2 and c fitted to all their points; the fixed cost t0 left out, which favours them);
+- gaussian_cone, the default preset at several spp with the config's sampler (multijitter, the one the
+  configs use) and with Mitsuba's ``independent`` (a user's own XML may use it), the ``paper`` preset, and
+  emission-absorption alone (the same march, no lighting: the floor of any lighting method); with
+  ``ablations`` also the knobs of ``ABLATIONS``. Each: the first render (set-up, precomputation, compilation)
+  and the warm one (best of two);
+- the equal-error speedup: the time an unbiased estimator needs for gaussian_cone's error over gaussian_cone's
+  time, in CPU time of the process (all threads: steadier than the wall clock on a shared machine; the wall
+  times are recorded too). Per sampler, the best over the spp.
 
-Writes ``bench.json`` (resumable: finished configs are kept), ``bench.md`` and ``bench.png`` (log time axis).
+Writes ``bench.json`` (resumable: finished configs are kept), ``bench.md`` and ``bench.png``.
 """
 from __future__ import annotations
 
@@ -26,44 +31,42 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-VARIANTS = [  # (label, gaussian_cone parameters); the sampled rows after the first are its ablations
-    ("paper", {"preset": "paper"}),
-    ("improved", {"preset": "improved"}),
-    ("improved split7", {"preset": "improved", "split": 7}),
-    ("sampled", {"preset": "sampled"}),
-    ("sampled axes", {"preset": "sampled", "cone_sampling": False}),
-    ("sampled r_sigma2", {"preset": "sampled", "r_sigma": 2.0}),
-    ("sampled paper-amp", {"preset": "sampled", "amplitude": "paper"}),
-    ("sampled 1 point", {"preset": "sampled", "shading_points": 1}),
-    ("sampled 4 points", {"preset": "sampled", "shading_points": 4}),
-    ("sampled split1", {"preset": "sampled", "split": 1}),
-    ("sampled split7", {"preset": "sampled", "split": 7}),
-    ("sampled pyr64", {"preset": "sampled", "pyramid_resolution": 64}),
-    ("sampled object64", {"preset": "sampled", "light_cache": 64}),
-    ("sampled object128", {"preset": "sampled", "light_cache": 128}),
-    ("accurate", {"preset": "accurate"}),
+DEFAULT_SPP = (4, 16, 64)
+SAMPLERS = ("config", "independent")
+UNBIASED = {"volpath": (1, 4, 16), "volpath_grid": (4, 16, 64)}  # estimator: spp
+ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the config's), at the middle spp
+    ("improved", {"preset": "improved"}, None),
+    ("1 point", {"shading_points": 1}, None),
+    ("4 points", {"shading_points": 4}, None),
+    ("split 7", {"split": 7}, None),
+    ("pyramid base 64", {"pyramid_resolution": 64}, None),
+    ("majorant_step 0.1", {"majorant_step": 0.1}, None),
+    ("steps of 1 voxel", {"step_size": 1.0}, None),
+    ("object space 128", {"light_cache": 128}, None),
+    ("not stratified", {"stratify": False}, "independent"),
+    ("accurate", {"preset": "accurate"}, None),
 ]
-VOLPATH_SPP = (1, 4, 16, 64)
+DEFAULT_LABEL = "default"
 
 
-def _timed_render(scene, integ, spp, seed=0):
+def _timed(scene, integ, spp, seed=0, compile_time=False):
     from ..render import render_timed
 
-    t = render_timed(scene, integ, spp, seed, compile_time=True)
-    return t.image, t.seconds, t.compile_seconds
+    return render_timed(scene, integ, spp, seed, compile_time=compile_time)
 
 
-def _warm_seconds(scene, integ, spp, repeats=3, moving_camera=False):
-    """Best of `repeats` warm renders: the least disturbed by other work on the machine.
+def _warm(scene, integ, spp, repeats=2, moving_camera=False, seed=0):
+    """The best of ``repeats`` warm renders (the least disturbed by other work): (image, wall s, CPU s).
 
-    With `moving_camera`, gaussian_cone's AO light cache is dropped before each render, as a camera move
-    would: it follows the eye, while the shadow cache (light and medium only) is kept."""
-    times = []
+    With ``moving_camera`` gaussian_cone's AO light cache is dropped before each, as a camera move would."""
+    best = None
     for _ in range(repeats):
         if moving_camera and hasattr(integ, "forget"):
             integ.forget("ao_cache")
-        times.append(_timed_render(scene, integ, spp)[1])
-    return min(times)
+        t = _timed(scene, integ, spp, seed)
+        if best is None or t.cpu_seconds < best.cpu_seconds:
+            best = t
+    return best
 
 
 def _fresh_kernels():
@@ -75,85 +78,151 @@ def _fresh_kernels():
         dr.flush_malloc_cache()
 
 
-def equal_error_time(volpath_points, target_err):
-    """Time volpath needs for `target_err`, from a fit err = k / sqrt(t) to (t, err) points (err > 0)."""
-    pts = [(t, e) for t, e in volpath_points if e > 0 and t > 0]
-    if not pts or target_err <= 0:
+def fit_unbiased(points):
+    """(s2, c): an unbiased estimator's variance per sample, err^2 = s2 / spp, and its cost per spp from
+    t = t0 + c spp (least squares; c = t / spp with one point), from ``points`` [{spp, cpu_s, rel_rmse}]."""
+    pts = [p for p in points if p["rel_rmse"] > 0 and p["cpu_s"] > 0]
+    if not pts:
+        return math.nan, math.nan
+    s2 = float(np.mean([p["rel_rmse"] ** 2 * p["spp"] for p in pts]))
+    n, t = np.array([p["spp"] for p in pts], float), np.array([p["cpu_s"] for p in pts], float)
+    c = float(np.polyfit(n, t, 1)[0]) if len(set(n)) > 1 else float(t[0] / n[0])
+    return s2, (c if c > 0 else float(np.max(t / n)))
+
+
+def equal_error_time(fit, target_err):
+    """The time c s2 / e^2 an unbiased estimator of :func:`fit_unbiased` ``fit`` needs for error e."""
+    s2, c = fit
+    if not (target_err > 0 and s2 > 0 and c > 0):
         return math.inf
-    k = float(np.exp(np.mean([math.log(e) + 0.5 * math.log(t) for t, e in pts])))
-    return (k / target_err) ** 2
+    return c * s2 / target_err ** 2
 
 
-def bench_config(name, res=128, spp=8, ref_spp=1024, downsample=1, variants=VARIANTS, progress=True):
+def _plan(spp_list, ablations):
+    """The gaussian_cone rows: (label, params, spp, sampler or None for the config's)."""
+    rows = [(DEFAULT_LABEL, {}, s, None) for s in spp_list]
+    rows += [(DEFAULT_LABEL, {}, s, "independent") for s in spp_list]
+    mid = spp_list[len(spp_list) // 2]
+    rows.append(("paper", {"preset": "paper"}, mid, None))
+    rows += [(label, p, mid, smp) for label, p, smp in (ABLATIONS if ablations else [])]
+    return rows
+
+
+def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True):
     import mitsuba as mi
 
     from ..config import load_config
-    from .harness import reference_for
-    from ..scene import integrator_dict, load_scene
-    from .metrics import all_metrics, noise_corrected_rmse
+    from ..scene import integrator_dict, load_scene, medium_grids
+    from .groundtruth import integrator_dict as unbiased_dict, object_mask
+    from .harness import default_estimator, reference_for
+    from .metrics import relative_noise_corrected_rmse, relative_noise_corrected_rmse_on
 
     cfg = load_config(name)
-    if downsample > 1:
-        cfg = cfg.replace(volume={"downsample": downsample})
-    ref = reference_for(cfg, resolution=(res, res), max_spp=ref_spp, progress=progress)
-    scene = load_scene(cfg, spp=spp, resolution=(res, res), integrator=None)
-    from ..scene import medium_grids
-    sigma_t, albedo, _ = medium_grids(cfg)
-    grid_bytes = sigma_t.nbytes + albedo.nbytes
-    image_bytes = res * res * 3 * 4
-    out = {"config": name, "model": cfg.lighting["model"], "res": res, "spp": spp,
-           "ref_spp": ref.meta["spp"], "ref_rel_noise": ref.meta["rel_noise"], "grid_bytes": grid_bytes,
-           "image_bytes": image_bytes, "variants": [], "volpath": []}
-    mean_ref = float(ref.mean.mean())
+    ref = reference_for(cfg, resolution=(res, res), max_spp=1 << 20, target_rel_noise=ref_noise,
+                        noise_region="object", estimator=default_estimator(cfg), progress=progress)
+    mask = object_mask(ref.mean)
+    sigma_t, albedo, world = medium_grids(cfg)
+    hide = bool(cfg.lighting["hide_emitters"])
+    out = {"config": name, "model": cfg.lighting["model"], "res": res, "sampler": cfg.camera["sampler"],
+           "ref_spp": ref.meta["spp"], "ref_estimator": ref.meta.get("estimator"),
+           "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "ref_downsampled": bool(ref.meta.get("downsampled_from")),
+           "max_optical_depth": _max_optical_depth(sigma_t, world), "grid_bytes": sigma_t.nbytes + albedo.nbytes,
+           "variants": [], "unbiased": {}}
 
-    def err(img):
-        return all_metrics(img, ref.mean, ref.stderr)["rel_rmse_corrected"]
+    def errors(img):
+        return (relative_noise_corrected_rmse_on(img, ref.mean, ref.stderr, mask),
+                relative_noise_corrected_rmse(img, ref.mean, ref.stderr))
 
-    # the floor: emission-absorption only
-    # a plain ray caster: the paper's fixed steps, composited, no lighting (the cheapest march there is)
-    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", preset="paper", emission_absorption=True))
-    _timed_render(scene, ea, spp)
-    ea_s = _warm_seconds(scene, ea, spp)
-    out["ea_warm_s"] = ea_s
-    for label, params in variants:
-        _fresh_kernels()
-        integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
-        img, first, compile_s = _timed_render(scene, integ, spp)
-        warm = _warm_seconds(scene, integ, spp, moving_camera=bool(params.get("light_cache")))
-        mem = integ.precompute_bytes()
-        row = {"label": label, "params": params, "first_s": first, "compile_s": compile_s, "warm_s": warm,
-               "rel_rmse": err(img), "precompute_bytes": mem, "cost_over_ea": warm / max(ea_s, 1e-9)}
+    scenes = {}
+
+    def scene_for(sampler):
+        if sampler not in scenes:
+            scenes[sampler] = load_scene(cfg, spp=1, resolution=(res, res), integrator=None, sampler=sampler)
+        return scenes[sampler]
+
+    for est, spps in UNBIASED.items():
+        if est == "volpath_grid" and default_estimator(cfg) != "grid":
+            continue  # volpath_grid renders the medium's cube only
+        integ = mi.load_dict(unbiased_dict(hide, est))
+        scene = scene_for("independent")
+        _timed(scene, integ, 1, seed=10 ** 6)  # compilation
+        pts = []
+        for s in spps:
+            t = _timed(scene, integ, s, seed=10 ** 6 + s)
+            e_obj, e_img = errors(t.image)
+            pts.append({"spp": s, "cpu_s": t.cpu_seconds, "wall_s": t.seconds, "rel_rmse": e_obj, "rel_rmse_image": e_img})
+        s2, c = fit_unbiased(pts)
+        out["unbiased"][est] = {"points": pts, "s2": s2, "cpu_per_spp": c,
+                                "us_per_sample": c / (res * res) * 1e6}
+        if progress:
+            print(f"  {name} {est}: " + ", ".join(f"{p['spp']} spp {p['rel_rmse']:.3f} in {p['cpu_s']:.1f} s CPU"
+                                                  for p in pts), flush=True)
+
+    mid = spp_list[len(spp_list) // 2]
+    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", emission_absorption=True))
+    _timed(scene_for(None), ea, mid)
+    t = _warm(scene_for(None), ea, mid)
+    out["ea"] = {"spp": mid, "cpu_s": t.cpu_seconds, "wall_s": t.seconds,
+                 "us_per_sample": t.cpu_seconds / (res * res * mid) * 1e6}
+    integs = {}
+    for label, params, spp, sampler in _plan(list(spp_list), ablations):
+        key = json.dumps(params, sort_keys=True)
+        first = None
+        if key not in integs:
+            _fresh_kernels()
+            integs[key] = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
+        integ, scene = integs[key], scene_for(sampler)
+        first = _timed(scene, integ, spp, compile_time=True)
+        warm = _warm(scene, integ, spp, moving_camera=bool(params.get("light_cache")))
+        e_obj, e_img = errors(warm.image)
+        row = {"label": label, "params": params, "spp": spp, "sampler": sampler or cfg.camera["sampler"],
+               "first_s": first.seconds, "compile_s": first.compile_seconds, "cpu_s": warm.cpu_seconds,
+               "wall_s": warm.seconds, "rel_rmse": e_obj, "rel_rmse_image": e_img,
+               "us_per_sample": warm.cpu_seconds / (res * res * spp) * 1e6,
+               "cost_over_ea": (warm.cpu_seconds / spp) / (out["ea"]["cpu_s"] / mid),
+               "precompute_bytes": integ.precompute_bytes()}
+        for est, u in out["unbiased"].items():
+            t_eq = equal_error_time((u["s2"], u["cpu_per_spp"]), e_obj)
+            row[f"speedup_{est}"] = t_eq / max(warm.cpu_seconds, 1e-9)
         out["variants"].append(row)
         if progress:
-            print(f"  {name} {label}: rel RMSE {row['rel_rmse']:.3f}, first {first:.2f} s (compile "
-                  f"{compile_s:.2f} s), warm {warm:.3f} s = {row['cost_over_ea']:.1f} x EA", flush=True)
-    vp = mi.load_dict({"type": "volpath", "max_depth": 2, "hide_emitters": bool(cfg.lighting["hide_emitters"])})
-    # volpath with the independent sampler, as its references: Mitsuba 3.9's volpath returns a few NaN
-    # pixels with the stratified samplers (multijitter, stratified) on these scenes
-    scene = load_scene(cfg, spp=spp, resolution=(res, res), integrator=None, sampler="independent")
-    _timed_render(scene, vp, 1, seed=10 ** 6)
-    for s in VOLPATH_SPP:
-        img, secs, _ = _timed_render(scene, vp, s, seed=10 ** 6 + s)
-        secs = min(secs, _timed_render(scene, vp, s, seed=10 ** 6 + s)[1])
-        e = noise_corrected_rmse(img, ref.mean, ref.stderr) / mean_ref
-        out["volpath"].append({"spp": s, "seconds": secs, "rel_rmse": e})
-    pts = [(r["seconds"], r["rel_rmse"]) for r in out["volpath"]]
-    for row in out["variants"]:
-        t_eq = equal_error_time(pts, row["rel_rmse"])
-        row["volpath_equal_error_s"] = t_eq
-        row["equal_error_speedup"] = t_eq / max(row["warm_s"], 1e-9)
+            sp = ", ".join(f"{row[f'speedup_{e}']:.0f}x {e}" for e in out["unbiased"])
+            print(f"  {name} {label} {spp} spp {row['sampler']}: error {e_obj:.3f} on the object, "
+                  f"{warm.cpu_seconds:.2f} s CPU ({warm.seconds:.2f} s wall), {row['cost_over_ea']:.2f} x EA; "
+                  f"equal-error speedup {sp}", flush=True)
+    out["best"] = _best(out)
     out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return out
 
 
-def run(configs, res=128, spp=8, ref_spp=1024, downsample=1, out=RESULTS, resume=True, progress=True):
+def _max_optical_depth(sigma_t, world):
+    """The largest optical depth across the medium's box along a grid axis: sigma_t (z, y, x) in 1 / world
+    unit, ``world`` the box's (x, y, z) size."""
+    return max(float(np.max(sigma_t.sum(axis=a))) * world[2 - a] / sigma_t.shape[a] for a in range(3))
+
+
+def _best(out):
+    """Per sampler of the default rows, the best equal-error speedup over the spp, per unbiased estimator."""
+    best = {}
+    for row in out["variants"]:
+        if row["label"] != DEFAULT_LABEL:
+            continue
+        for est in out["unbiased"]:
+            k = f"{row['sampler']} vs {est}"
+            if row[f"speedup_{est}"] > best.get(k, {"speedup": -1})["speedup"]:
+                best[k] = {"speedup": row[f"speedup_{est}"], "spp": row["spp"], "rel_rmse": row["rel_rmse"]}
+    return best
+
+
+def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, out=RESULTS, resume=True,
+        progress=True):
     from ..images import atomic_write
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     js = out / "bench.json"
-    settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "downsample": downsample,
-                "variants": [v[0] for v in VARIANTS], "volpath_spp": list(VOLPATH_SPP)}
+    settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise, "ablations": bool(ablations),
+                "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
     rows = []
     if resume and js.is_file():
         old = json.loads(js.read_text())
@@ -164,10 +233,11 @@ def run(configs, res=128, spp=8, ref_spp=1024, downsample=1, out=RESULTS, resume
         if name in done:
             continue
         if progress:
-            print(f"bench {name} ({res}x{res}, {spp} spp):", flush=True)
-        rows.append(bench_config(name, res, spp, ref_spp, downsample, progress=progress))
-        with atomic_write(js) as tmp:
+            print(f"bench {name} ({res}x{res}):", flush=True)
+        rows.append(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress))
+        with atomic_write(js) as tmp:  # after every config: a stopped run resumes here
             Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+    rows.sort(key=lambda r: configs.index(r["config"]))
     with atomic_write(js) as tmp:
         Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
     md = format_summary(rows, settings)
@@ -177,57 +247,112 @@ def run(configs, res=128, spp=8, ref_spp=1024, downsample=1, out=RESULTS, resume
     return rows, md
 
 
-def _by_label(row, label):
-    return next(v for v in row["variants"] if v["label"] == label)
+def _x(v, fmt="{:.0f}"):
+    return "-" if v is None or not math.isfinite(v) else fmt.format(v)
 
 
 def format_summary(rows, settings) -> str:
     s = settings
-    lines = [f"Settings: {s['res']}x{s['res']}, gaussian_cone {s['spp']} spp, volumes downsampled "
-             f"{s['downsample']}x, volpath reference {s['ref_spp']} spp; one run, this machine.", "",
-             "| config | model | variant | rel. RMSE | warm (s) | x EA | first (s) | compile (s) | volpath equal-error (s) "
-             "| speedup | precompute MB |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    ests = list(UNBIASED)
+    lines = [f"Settings: {s['res']}x{s['res']}; gaussian_cone default at {s['spp']} spp; errors on the object against "
+             f"references with at most {s['ref_noise']} relative noise there, corrected for it; times are CPU "
+             "seconds of the process (all threads), one run on this machine.", "",
+             "Equal-error speedup of the default preset over each unbiased estimator (best over the spp; "
+             "its spp and error in brackets):", "",
+             "| config | model | max optical depth | " + " | ".join(f"{smp} vs {e}" for smp in ("config sampler", "independent")
+                                                      for e in ests) + " | EA / volpath per sample | default / EA |",
+             "|---|---|---|" + "---|" * (2 * len(ests)) + "---|---|"]
+    for r in rows:
+        cells = []
+        for smp in (r["sampler"], "independent"):
+            for e in ests:
+                b = r["best"].get(f"{smp} vs {e}")
+                cells.append("-" if b is None else f"{b['speedup']:.0f}x ({b['spp']} spp, {b['rel_rmse']:.3f})")
+        vp = r["unbiased"].get("volpath", {}).get("us_per_sample")
+        mid = [v for v in r["variants"] if v["label"] == DEFAULT_LABEL and v["spp"] == r["ea"]["spp"]
+               and v["sampler"] == r["sampler"]]
+        lines.append(f"| {r['config']} | {r['model']} | {r['max_optical_depth']:.0f} | " + " | ".join(cells) +
+                     f" | {_x(r['ea']['us_per_sample'] / vp if vp else None, '{:.2f}')} | "
+                     f"{_x(mid[0]['cost_over_ea'] if mid else None, '{:.2f}')} |")
+    lines += ["", "| config | variant | spp | sampler | error (object) | error (image) | CPU (s) | wall (s) | first (s) "
+              "| us / sample | x EA | " + " | ".join(f"speedup vs {e}" for e in ests) + " | precompute MB |",
+              "|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(ests) + "---|"]
     for r in rows:
         for v in r["variants"]:
-            lines.append(f"| {r['config']} | {r['model']} | {v['label']} | {v['rel_rmse']:.3f} | {v['warm_s']:.3f} | "
-                         f"{v['cost_over_ea']:.1f} | {v['first_s']:.2f} | {v['compile_s']:.2f} | "
-                         f"{v['volpath_equal_error_s']:.2f} | {v['equal_error_speedup']:.1f} | "
-                         f"{v['precompute_bytes'] / 2**20:.1f} |")
-    lines += ["", "| config | volpath spp | seconds | rel. RMSE |", "|---|---|---|---|"]
+            lines.append(f"| {r['config']} | {v['label']} | {v['spp']} | {v['sampler']} | {v['rel_rmse']:.3f} | "
+                         f"{v['rel_rmse_image']:.3f} | {v['cpu_s']:.2f} | {v['wall_s']:.2f} | {v['first_s']:.2f} | "
+                         f"{v['us_per_sample']:.2f} | {v['cost_over_ea']:.2f} | " +
+                         " | ".join(_x(v.get(f"speedup_{e}"), "{:.1f}") for e in ests) +
+                         f" | {v['precompute_bytes'] / 2**20:.1f} |")
+    lines += ["", "| config | estimator | spp | error (object) | CPU (s) | wall (s) | us / sample (fit) |",
+              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        for p in r["volpath"]:
-            lines.append(f"| {r['config']} | {p['spp']} | {p['seconds']:.2f} | {p['rel_rmse']:.3f} |")
-    lines += ["", "| config | grids MB | image MB | peak RSS MB | EA warm (s) |", "|---|---|---|---|---|"]
+        for e, u in r["unbiased"].items():
+            for p in u["points"]:
+                lines.append(f"| {r['config']} | {e} | {p['spp']} | {p['rel_rmse']:.3f} | {p['cpu_s']:.2f} | "
+                             f"{p['wall_s']:.2f} | {u['us_per_sample']:.2f} |")
+    lines += ["", "| config | reference | its noise on the object | EA us / sample | grids MB | peak RSS MB |",
+              "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['config']} | {r['grid_bytes'] / 2**20:.1f} | {r['image_bytes'] / 2**20:.2f} | "
-                     f"{r['peak_rss_bytes'] / 2**20:.0f} | {r['ea_warm_s']:.3f} |")
+        how = f"{r['ref_estimator']}, {r['ref_spp']} spp" + (", box-downsampled" if r["ref_downsampled"] else "")
+        lines.append(f"| {r['config']} | {how} | {_x(r['ref_rel_noise_fg'], '{:.4f}')} | "
+                     f"{r['ea']['us_per_sample']:.2f} | {r['grid_bytes'] / 2**20:.1f} | {r['peak_rss_bytes'] / 2**20:.0f} |")
     return "\n".join(lines) + "\n"
 
 
+_MARKERS = {"paper": ("tab:red", "v"), "ablation": ("tab:grey", "x")}
+_ESTIMATOR_STYLE = {"volpath": ("k", "-"), "volpath_grid": ("tab:brown", "--")}
+
+
 def plot(rows, path):
+    """One panel per config: error against CPU time, log-log; the unbiased estimators as their fitted lines
+    e = sqrt(c s2 / t) through their points; the default preset per sampler as connected points over its
+    spp (highlighted), the paper and ablations as single markers; the legend outside the panels."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from ..images import atomic_write
 
     n = max(1, len(rows))
-    fig = Figure(figsize=(4.2 * n, 3.6))
+    cols = min(n, 4)
+    nrows = -(-n // cols)
+    fig = Figure(figsize=(3.3 * cols + 2.2, 2.9 * nrows), layout="constrained")
     FigureCanvasAgg(fig)
-    for i, r in enumerate(rows):
-        ax = fig.add_subplot(1, n, i + 1)
+    axes = np.atleast_1d(fig.subplots(nrows, cols, squeeze=False)).ravel()
+    handles = {}
+    for ax, r in zip(axes, rows):
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.plot([p["seconds"] for p in r["volpath"]], [max(p["rel_rmse"], 1e-4) for p in r["volpath"]], "o-",
-                color="k", label="volpath")
+        ts = [v["cpu_s"] for v in r["variants"]]
+        for e, u in r["unbiased"].items():
+            color, ls = _ESTIMATOR_STYLE[e]
+            pts = u["points"]
+            ax.plot([p["cpu_s"] for p in pts], [p["rel_rmse"] for p in pts], "o", color=color, ms=3)
+            t = np.geomspace(min(ts + [p["cpu_s"] for p in pts]) / 2, max(ts + [p["cpu_s"] for p in pts]) * 50, 50)
+            handles[e], = ax.plot(t, np.sqrt(u["cpu_per_spp"] * u["s2"] / t), ls, color=color, lw=1, label=e)
+        for smp, color, mk in ((r["sampler"], "tab:blue", "o"), ("independent", "tab:cyan", "s")):
+            d = sorted((v for v in r["variants"] if v["label"] == DEFAULT_LABEL and v["sampler"] == smp),
+                       key=lambda v: v["spp"])
+            lbl = f"default, {'config sampler' if smp == r['sampler'] else 'independent'}"
+            handles[lbl], = ax.plot([v["cpu_s"] for v in d], [v["rel_rmse"] for v in d], "-" + mk, color=color,
+                                    lw=2, ms=5, label=lbl)
+            for v in d:
+                ax.annotate(str(v["spp"]), (v["cpu_s"], v["rel_rmse"]), fontsize=6, xytext=(3, 3),
+                            textcoords="offset points")
         for v in r["variants"]:
-            ax.plot(v["warm_s"], max(v["rel_rmse"], 1e-4), "s", label=v["label"])
-        ax.axvline(r["ea_warm_s"], color="grey", ls=":", label="EA floor")
-        ax.set_title(f"{r['config']} ({r['model']})")
-        ax.set_xlabel("time (s, warm)")
-        ax.set_ylabel("relative RMSE")
-        if i == 0:
-            ax.legend(fontsize=6)
-    fig.tight_layout()
+            if v["label"] == DEFAULT_LABEL:
+                continue
+            color, mk = _MARKERS["paper" if v["label"] == "paper" else "ablation"]
+            lbl = "paper" if v["label"] == "paper" else "ablations"
+            handles[lbl], = ax.plot(v["cpu_s"], v["rel_rmse"], mk, color=color, ms=5, label=lbl)
+        best = r["best"].get(f"{r['sampler']} vs volpath")
+        ax.set_title(f"{r['config']} ({r['model']})" + (f": {best['speedup']:.0f}x" if best else ""), fontsize=8)
+        ax.set_xlabel("CPU time (s)", fontsize=7)
+        ax.set_ylabel("relative RMSE on the object", fontsize=7)
+        ax.tick_params(labelsize=6)
+    for ax in axes[len(rows):]:
+        ax.set_axis_off()
+    fig.legend(list(handles.values()), list(handles), loc="outside right center", fontsize=7)
     with atomic_write(path) as tmp:
         fig.savefig(tmp, dpi=110)
 
@@ -235,14 +360,16 @@ def plot(rows, path):
 def add_parser(sub):
     from ..options import add_resolution, positive_int
 
-    s = sub.add_parser("bench", help="time against error: gaussian_cone knobs vs volpath at growing spp")
+    s = sub.add_parser("bench", help="equal-error speedup: gaussian_cone against volpath and volpath_grid")
     s.add_argument("configs", nargs="*", help="config names (default: all)")
-    add_resolution(s, default=128, square=True)
-    s.add_argument("--spp", type=positive_int, default=8)
-    s.add_argument("--ref-spp", type=positive_int, default=1024)
-    s.add_argument("--downsample", type=positive_int, default=1)
+    add_resolution(s, default=256, square=True)
+    s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
+                   help="gaussian_cone's spp (default 4 16 64)")
+    s.add_argument("--ref-noise", type=float, default=0.02,
+                   help="the references' relative noise on the object (default 0.02: the committed ones)")
+    s.add_argument("--ablations", action="store_true", help="also the knobs of the default preset")
     s.add_argument("--out", default=str(RESULTS))
-    s.add_argument("--fresh", action="store_true")
+    s.add_argument("--fresh", action="store_true", help="ignore finished configs of an earlier run")
     s.set_defaults(func=_cmd)
 
 
@@ -250,8 +377,10 @@ def _cmd(args) -> int:
     from .. import set_variant
     from ..config import list_configs
 
+    if not 0 < args.ref_noise < 1:
+        raise ValueError(f"--ref-noise={args.ref_noise}; accepted: a relative noise in (0, 1), e.g. 0.02")
     set_variant(args.variant)
-    _, md = run(args.configs or list_configs(), res=args.res, spp=args.spp, ref_spp=args.ref_spp,
-                downsample=args.downsample, out=args.out, resume=not args.fresh)
+    _, md = run(args.configs or list_configs(), res=args.res, spp_list=sorted(set(args.spp)),
+                ref_noise=args.ref_noise, ablations=args.ablations, out=args.out, resume=not args.fresh)
     print(md)
     return 0

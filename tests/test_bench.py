@@ -1,0 +1,42 @@
+"""Tests of ``volcone bench`` (volcone.reference.bench): the unbiased estimators' fit, and a tiny run end to end."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from volcone.reference import bench
+
+
+def test_the_fit_of_an_unbiased_estimator_and_its_equal_error_time():
+    # err = 0.5 / sqrt(spp), t = 0.1 + 0.01 spp: variance per sample 0.25, cost 0.01 s per spp
+    pts = [{"spp": s, "cpu_s": 0.1 + 0.01 * s, "rel_rmse": 0.5 / math.sqrt(s)} for s in (1, 4, 16)]
+    s2, c = bench.fit_unbiased(pts)
+    assert s2 == pytest.approx(0.25) and c == pytest.approx(0.01)
+    assert bench.equal_error_time((s2, c), 0.05) == pytest.approx(1.0)  # 100 spp; t0 left out
+    assert bench.equal_error_time((s2, c), 0.0) == math.inf
+    assert math.isnan(bench.fit_unbiased([])[0])
+
+
+def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
+    from test_bad_input import SMALL_TOML
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4), "volpath_grid": (4, 16)})
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    rows, md = bench.run([str(cfg)], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
+    (r,) = rows
+    labels = [(v["label"], v["spp"], v["sampler"]) for v in r["variants"]]
+    assert labels == [("default", 2, "multijitter"), ("default", 4, "multijitter"), ("default", 2, "independent"),
+                      ("default", 4, "independent"), ("paper", 4, "multijitter")]
+    for v in r["variants"]:
+        assert np.isfinite(v["rel_rmse"]) and v["cpu_s"] > 0
+        assert v["speedup_volpath"] > 0 and v["speedup_volpath_grid"] > 0
+    assert set(r["best"]) == {f"{s} vs {e}" for s in ("multijitter", "independent") for e in ("volpath", "volpath_grid")}
+    assert r["max_optical_depth"] > 0 and r["ea"]["us_per_sample"] > 0
+    assert "Equal-error speedup" in md and (tmp_path / "out" / "bench.png").stat().st_size > 0
+    saved = json.loads((tmp_path / "out" / "bench.json").read_text())
+    assert saved["rows"][0]["config"] == str(cfg)
+    monkeypatch.setattr(bench, "bench_config", lambda *a, **k: pytest.fail("a finished config was run again"))
+    bench.run([str(cfg)], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
