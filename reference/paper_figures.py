@@ -90,7 +90,7 @@ def _method_row(cfg, scene, label, plugin, params, spp, ref, img_cache: Path):
     m = all_metrics(first.image, ref.mean, ref.stderr)
     return {"method": label, "plugin": plugin, "params": params, "spp": spp, "first_s": first.seconds,
             "compile_s": first.compile_seconds, "warm_s": warm, "rel_rmse": m["rel_rmse_corrected"],
-            "flip": m["flip"], "ciede2000": m["ciede2000"], "ref_key": ref.key, "image": str(img_cache)}, \
+            "flip": m["flip"], "ciede2000": m["ciede2000"], "ref_key": ref.key, "image": img_cache.name}, \
         read_exr(img_cache)
 
 
@@ -179,8 +179,8 @@ def run(figures=None, res=RES, spp=None, out=OUT, progress=True):
                 n_spp = spp or own_spp
                 key = f"{fig}/{name}/{label}"
                 cached = state["rows"].get(key)
-                if cached is not None and cached.get("ref_key") == ref.key and Path(cached["image"]).is_file():
-                    images.append(read_exr(cached["image"]))
+                if cached is not None and cached.get("ref_key") == ref.key and (imgs / cached["image"]).is_file():
+                    images.append(read_exr(imgs / cached["image"]))  # the file name, in this resolution's folder
                 else:
                     scene = scene or load_scene(cfg, spp=1, resolution=(res, res), integrator=None)
                     safe = key.replace("/", "_").replace(" ", "_").replace("(", "").replace(")", "")
