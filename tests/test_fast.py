@@ -69,9 +69,11 @@ def test_precomputation_reused_until_its_inputs_change():
 
 @pytest.mark.slow
 def test_object_space_cache_approaches_image_space():
-    scene = config_scene(_small("bonsai").replace(lighting={"model": "both"}), res=24)
+    # the camera close enough that the tree fills the 24x24 pixels (at the config's distance 3.2 the cache
+    # voxels are larger than its pixels: 0.39 / 0.21)
+    scene = config_scene(_small("bonsai").replace(lighting={"model": "both"}, camera={"distance": 2.2}), res=24)
     img = render_with(GC, scene)
-    for res, tol in ((32, 0.35), (64, 0.12)):  # measured: 0.253 / 0.083 relative RMS difference
+    for res, tol in ((32, 0.35), (64, 0.12)):  # measured: 0.282 / 0.083 relative RMS difference
         obj = render_with(GC, scene, light_cache=res)
         rel = np.sqrt(np.mean((obj - img) ** 2)) / img.mean()
         print(f"light_cache {res}: relative RMS difference to image space {rel:.3f}")
