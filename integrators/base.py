@@ -16,7 +16,7 @@ import mitsuba as mi
 from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
 from .keys import content_key, plugin_key
 from .lighting import Lighting, read_scene
-from .scene_lighting import ambient_lobes, check_grid_alignment
+from .scene_lighting import ambient_lobes, check_grid_alignment, grid_token, medium_grid
 
 
 class Params:
@@ -96,12 +96,21 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         """Drop the cached value of ``kind``: the next render rebuilds it (e.g. a per-view cache in a benchmark)."""
         self._cache.pop(kind, None)
 
+    def medium_grid(self, scene):
+        """The scene's :class:`~.scene_lighting.MediumGrid`, read from the device (a copy, checks and a content
+        hash: 0.3-0.7 s for a 256^3 grid) only when :func:`~.scene_lighting.grid_token` says it changed."""
+        token = grid_token(scene, self.plugin)
+        if token is None:
+            return medium_grid(scene, self.plugin)
+        key, pins = token
+        return self.cached("grid", key, lambda: (medium_grid(scene, self.plugin), pins))[0]
+
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
                        with_lobes: bool = True, prefilter_env: bool = True):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
         emitters); the grid's alignment check, the phase function's decomposition into lobes and the
         environment prefiltered per kind of cone (``prefilter_env``) are cached on their content."""
-        read = read_scene(scene, self.plugin)
+        read = read_scene(scene, self.plugin, self.medium_grid(scene))
         grid = read.grid
         self.cached("alignment", grid.key,
                     lambda: check_grid_alignment(grid, plugin=self.plugin))

@@ -49,9 +49,9 @@ class SceneRead:
     suns: list
 
 
-def read_scene(scene, plugin: str) -> SceneRead:
-    """Read the scene's medium and lights; refusals name ``plugin``."""
-    grid = medium_grid(scene, plugin)
+def read_scene(scene, plugin: str, grid: MediumGrid | None = None) -> SceneRead:
+    """Read the scene's medium (unless its ``grid`` is given) and lights; refusals name ``plugin``."""
+    grid = grid if grid is not None else medium_grid(scene, plugin)
     env, suns = scene_lights(scene, plugin)
     return SceneRead(grid, env, suns)
 

@@ -155,6 +155,25 @@ def medium_grid(scene, plugin: str = "volcone") -> MediumGrid:
     return MediumGrid(sigma_t=data, box_min=bmin, box_max=bmax, medium=medium, shape_id=shape.id())
 
 
+def grid_token(scene, plugin: str = "volcone"):
+    """(token, pins): a string that changes whenever :func:`medium_grid` would read another grid (the
+    medium, the Dr.Jit variable holding its extinction, its scale, its box), and the objects it names, to
+    be held alive with it so that their ids and variable indices cannot be reused; None for a medium
+    without an extinction grid (nothing costly to read). Dr.Jit variables are immutable: an update of the
+    grid through ``mi.traverse`` makes a new variable, and so a new token."""
+    import mitsuba as mi
+
+    shape, medium = find_medium(scene, plugin)
+    params = mi.traverse(medium)
+    if "sigma_t.data" not in params:
+        return None
+    data = params["sigma_t.data"]
+    scale = float(params["scale"]) if "scale" in params else 1.0
+    bbox = shape.bbox()
+    token = f"{id(medium)}/{data.array.index}/{scale!r}/{list(bbox.min)!r}/{list(bbox.max)!r}"
+    return token, (medium, data)
+
+
 def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1, plugin: str = "volcone") -> None:
     """The grid must map onto the shape's box; probe the medium's own lookups at voxel centres."""
     import drjit as dr

@@ -102,3 +102,22 @@ def test_emission_absorption_floor_has_no_lighting():
     v = centre_value(render_with(GC, slab_scene(0.2, 10.0, 0.8, "ao", 20.0), emission_absorption=True,
                                  termination=0.0))
     assert v == pytest.approx(0.8 * (1 - math.exp(-2.0)), rel=1e-3)
+
+
+def test_the_grid_is_read_once_and_again_after_an_update():
+    """A warm render does not copy and hash the extinction grid again (0.3-0.7 s for a 256^3 grid); an
+    update of sigma_t through mi.traverse (a new Dr.Jit variable) is read, and changes the image."""
+    import mitsuba as mi
+
+    scene = config_scene(_small("engine"))
+    integ = mi.load_dict(GC)
+    a = render_with(integ, scene)
+    render_with(integ, scene)
+    assert integ.builds["grid"] == 1 and integ.builds["pyramid"] == 1
+    params = mi.traverse(scene)
+    (key,) = [k for k in params.keys() if k.endswith("sigma_t.data")]
+    params[key] = params[key] * 3.0
+    params.update()
+    b = render_with(integ, scene)
+    assert integ.builds["grid"] == 2 and integ.builds["pyramid"] == 2
+    assert not np.allclose(a, b)

@@ -386,7 +386,8 @@ def cmd_main(args) -> int:
     _write_outputs(ref.mean, out / f"{cfg.name}_reference.exr", ref.meta)
     side_by_side([img, vp, ref.mean], ["gaussian_cone", f"volpath, equal time ({vp_spp} spp)",
                                        f"reference ({ref.meta['spp']} spp)"],
-                 out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
+                 out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr,
+                 times=[warm, vp_s, ref.meta["time_s"]])
     print(f"      images: {out}/{cfg.name}_compare.png")
     summary = {"config": cfg.name, "resolution": list(res), "gaussian_cone_first_s": first,
                "gaussian_cone_warm_s": warm, "volpath_equal_time_s": vp_s, "volpath_equal_time_spp": vp_spp,
