@@ -9,7 +9,7 @@ import numpy as np
 
 from .lighting import env_radiance
 from .medium import extinction
-from .scene_lighting import UnsupportedSceneError, find_medium, medium_grid
+from .scene_lighting import UnsupportedSceneError, find_medium, grid_token, medium_grid
 
 _PLUGIN = "volpath_grid"
 #: Emitters of the project's scenes: Mitsuba class name -> plugin name (``cone_light`` is recognized by its flag).
@@ -123,7 +123,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
             if name not in ("max_depth", "hide_emitters", "block_size", "rr_depth"):
                 raise ValueError(f"{_PLUGIN}: unknown parameter {name!r}; accepted: max_depth (2), hide_emitters, "
                                  "block_size (voxels)")
-        self._key, self._setup = None, None
+        self._key, self._setup, self._pins = None, None, None
 
     @staticmethod
     def _int(props, name, default, lo, hi) -> int:
@@ -148,9 +148,14 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
 
     def _prepare(self, scene) -> GridSetup:
         shape, medium = find_medium(scene, _PLUGIN)
-        key = (id(scene), id(medium), self.block_size)
-        if key != self._key:
+        # rebuilt when the grid changes (grid_token: also after an update through mi.traverse) or the scene's
+        # emitters do; the pinned objects keep their ids and variable indices from being reused
+        token = grid_token(scene, _PLUGIN)
+        emitters = tuple(scene.emitters())
+        key = None if token is None else (token[0], tuple(id(e) for e in emitters), self.block_size)
+        if key is None or key != self._key:
             self._setup, self._key = self._build(scene, shape, medium), key
+            self._pins = (token, emitters)
         return self._setup
 
     def _build(self, scene, shape, medium) -> GridSetup:

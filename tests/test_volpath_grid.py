@@ -266,3 +266,19 @@ def test_refuses_a_grid_that_does_not_map_onto_its_cube():
     with pytest.raises(Exception) as e:
         mi.render(mi.load_dict(d), integrator=_grid(), spp=1)
     assert "does not map onto its cube" in error_chain(e.value)
+
+
+def test_an_updated_grid_is_read_again():
+    """Its majorant grid follows an update of sigma_t through mi.traverse: the render equals a fresh
+    integrator's on the updated scene, bitwise (a stale majorant would be wrong, and biased)."""
+    scene = _blob_scene("both", res=8)
+    integ = mi.load_dict({"type": "volpath_grid"})
+    before = np.array(mi.render(scene, integrator=integ, spp=4, seed=1))
+    params = mi.traverse(scene)
+    (key,) = [k for k in params.keys() if k.endswith("sigma_t.data")]
+    params[key] = params[key] * 2.0
+    params.update()
+    after = np.array(mi.render(scene, integrator=integ, spp=4, seed=1))
+    fresh = np.array(mi.render(scene, integrator=mi.load_dict({"type": "volpath_grid"}), spp=4, seed=1))
+    assert not np.array_equal(before, after)
+    np.testing.assert_array_equal(after, fresh)
