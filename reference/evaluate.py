@@ -22,7 +22,8 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
     from ..render import render_config
     from .harness import default_estimator, reference_for
     from .figures import side_by_side
-    from .metrics import all_metrics
+    from .groundtruth import object_mask
+    from .metrics import all_metrics, relative_noise_corrected_rmse_on
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -46,13 +47,15 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
                             noise_region="object", estimator=default_estimator(cfg), progress=progress)
         img, first, warm = render_config(cfg, "gaussian_cone", spp=spp, resolution=(res, res), params=params)
         m = all_metrics(img, ref.mean, ref.stderr)
+        m["rel_rmse_object"] = relative_noise_corrected_rmse_on(img, ref.mean, ref.stderr, object_mask(ref.mean))
         side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
-                     out / f"{name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
-        write_png(out / f"{name}_gaussian_cone.png", img)
+                     out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
+        write_png(out / f"{cfg.name}_gaussian_cone.png", img)
         row = {"config": name, "model": cfg.lighting["model"], "gc_first_s": first, "gc_warm_s": warm,
                "volpath_s": ref.meta["time_s"], "volpath_spp": ref.meta["spp"],
                "ref_rel_noise": m["ref_rel_noise"], "rel_rmse": m["rel_rmse"],
-               "rel_rmse_corrected": m["rel_rmse_corrected"], "flip": m["flip"], "ciede2000": m["ciede2000"]}
+               "rel_rmse_corrected": m["rel_rmse_corrected"], "rel_rmse_object": m["rel_rmse_object"],
+               "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "flip": m["flip"], "ciede2000": m["ciede2000"]}
         rows.append(row)
         with atomic_write(js) as tmp:  # after every config: a stopped run resumes here
             Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
@@ -71,12 +74,17 @@ def format_table(rows, settings) -> str:
     head = (f"Settings: {s['res']}x{s['res']} pixels, gaussian_cone {s['spp']} spp (params {s['params'] or 'default'}),"
             f" references (max_depth=2) to {s.get('ref_noise')} relative noise on the object (at most {s['ref_spp']} spp),"
             f" volumes downsampled {s['downsample']}x.\n\n"
-            "| config | model | gaussian_cone first (s) | warm (s) | reference (s) | rel. RMSE | corrected | FLIP "
-            "| CIEDE2000 | ref. noise |\n|---|---|---|---|---|---|---|---|---|---|\n")
+            "| config | model | gaussian_cone first (s) | warm (s) | reference (s) | rel. RMSE | corrected | on the object "
+            "| FLIP | CIEDE2000 | ref. noise | on the object |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = [f"| {r['config']} | {r['model']} | {r['gc_first_s']:.2f} | {r['gc_warm_s']:.2f} | "
-             f"{r['volpath_s']:.1f} | {r['rel_rmse']:.3f} | {r['rel_rmse_corrected']:.3f} | {r['flip']:.3f} | "
-             f"{r['ciede2000']:.2f} | {r['ref_rel_noise']:.3f} |" for r in rows]
+             f"{r['volpath_s']:.1f} | {r['rel_rmse']:.3f} | {r['rel_rmse_corrected']:.3f} | "
+             f"{_fmt(r.get('rel_rmse_object'))} | {r['flip']:.3f} | {r['ciede2000']:.2f} | {r['ref_rel_noise']:.3f} | "
+             f"{_fmt(r.get('ref_rel_noise_fg'))} |" for r in rows]
     return head + "\n".join(lines) + "\n"
+
+
+def _fmt(v):
+    return "-" if v is None else f"{v:.3f}"
 
 
 def add_parser(sub):

@@ -40,3 +40,17 @@ def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
     assert saved["rows"][0]["config"] == str(cfg)
     monkeypatch.setattr(bench, "bench_config", lambda *a, **k: pytest.fail("a finished config was run again"))
     bench.run([str(cfg)], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
+
+
+def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
+    from test_bad_input import SMALL_TOML
+
+    from volcone.reference.evaluate import evaluate
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    (row,) = evaluate([str(cfg)], res=8, spp=2, ref_noise=0.2, out=tmp_path / "out", progress=False)
+    assert np.isfinite(row["rel_rmse_object"]) and row["ref_rel_noise_fg"] <= 0.2
+    assert (tmp_path / "out" / "tiny_compare.png").is_file()
+    assert "on the object" in (tmp_path / "out" / "evaluate.md").read_text()
