@@ -366,5 +366,6 @@ def test_orbit_writes_a_gif_with_one_frame_per_view(capsys, tmp_path, small_conf
     rc, out, err = run(capsys, "orbit", small_config, "--frames", 3, "--res", 6, 4, "--quiet", "-o", gif)
     assert rc == 0, err
     assert "3 frames at 6x4" in out and "frames/s" in out
+    assert "'pyramid': 1" in out and "'grid': 1" in out  # built once for all the views
     with Image.open(gif) as im:
         assert im.size == (6, 4) and im.n_frames == 3

@@ -14,7 +14,8 @@ __all__ = ["orbit", "write_animation"]
 def orbit(cfg, frames=24, res=256, spp=1, params=None, out=None, progress=True):
     """Render ``frames`` views around the volume with one integrator.
 
-    ``res``: an int (square) or (W, H). Returns (images, seconds per frame, the integrator's ``stats``).
+    ``res``: an int (square) or (W, H). Returns (images, seconds per frame, the integrator's ``builds``: how
+    often each precomputation ran).
     With ``out`` the frames are written as an animated GIF (atomically, after the last frame).
     """
     import mitsuba as mi
@@ -46,7 +47,7 @@ def orbit(cfg, frames=24, res=256, spp=1, params=None, out=None, progress=True):
             bar.update(1)
     if out is not None:
         write_animation(images, out)
-    return images, times, getattr(integ, "stats", {})
+    return images, times, dict(getattr(integ, "builds", {}))
 
 
 def write_animation(images, path, fps=12):
