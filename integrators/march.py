@@ -160,7 +160,7 @@ def read_march_params(obj, p, *, shade_at: str, max_step_depth: float | None = 0
 
 
 def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, probe_mid=True, occ=None,
-                  tau_star=None, tau0=None, majorant_step=None):
+                  tau_star=None, tau0=None, majorant_step=None, checkpoints: int = 0):
     """March the optical depth from t0 (where it is tau0) toward t1; with tau_star, stop where it is reached.
 
     Simpson steps of ``step`` (world, a Float or a Python float) from t0, two extinction lookups a step (the
@@ -176,7 +176,10 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     Returns (t, tau, x, found): the start of the step in which tau_star is reached, the optical depth there,
     the point inside the step where it is reached (the extinction taken as the parabola through the step's
     three values), and whether it was; or the end of the march (x = t0, found False). Resuming from the
-    returned start repeats the same steps."""
+    returned start repeats the same steps. With ``checkpoints`` C (and no tau_star) it also returns the
+    start (t, tau) of the first step past each of C - 1 marks spread evenly over [t0, t1] (t = t0, tau =
+    tau0 where the march never got there): resuming from one repeats the same steps too, so a later march
+    to a depth can start from the last checkpoint below it instead of from t0."""
     h = step if isinstance(step, mi.Float) else opaque(step)
     h_min = 1e-3 * h
     tau_lim = opaque(tau_max)
@@ -185,10 +188,23 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     def sig(t, act=active):
         return extinction(medium, ray(t), act)
 
-    def cond(t, tau, s_a, x_t, done):
+    n_marks = max(int(checkpoints) - 1, 0)
+    marks = [t0 + (t1 - t0) * opaque((j + 1) / (n_marks + 1)) for j in range(n_marks)]
+
+    def cond(t, tau, s_a, x_t, done, *cps):
         return active & ~done & (t < t1) & (tau < tau_lim)
 
-    def body(t, tau, s_a, x_t, done):
+    def body(t, tau, s_a, x_t, done, *cps):
+        # a step starting past mark j whose predecessor did not: the checkpoint of mark j (whole-step leaps
+        # included, since a leap moves t before the step is taken)
+        cps = list(cps)
+        for j in range(n_marks):
+            first = active & (t >= marks[j]) & (cps[2 * j] < marks[j])
+            cps[2 * j] = dr.select(first, t, cps[2 * j])
+            cps[2 * j + 1] = dr.select(first, tau, cps[2 * j + 1])
+        return (*_step(t, tau, s_a, x_t, done), *cps)
+
+    def _step(t, tau, s_a, x_t, done):
         h_t = h
         if occ is not None:
             t_leap, empty, m, t_exit = leap(occ, ray, t, active, h)
@@ -231,10 +247,16 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
         return dr.select(done, t, t + seg), dr.select(done, tau, tau + d_tau), \
             dr.select(done, s_a, s_b), t + x, done
 
-    state = (mi.Float(t0), mi.Float(0.0) if tau0 is None else mi.Float(tau0), sig(mi.Float(t0)),
-             mi.Float(t0), mi.Bool(False))
-    t, tau, _, x_t, done = dr.while_loop(state, cond, body, labels=("t", "tau", "s_a", "x_t", "done"),
-                                         label="optical_depth")
+    tau_init = mi.Float(0.0) if tau0 is None else mi.Float(tau0)
+    cps0 = []
+    for _ in range(n_marks):
+        cps0 += [mi.Float(t0), mi.Float(tau_init)]
+    state = (mi.Float(t0), tau_init, sig(mi.Float(t0)), mi.Float(t0), mi.Bool(False), *cps0)
+    labels = ("t", "tau", "s_a", "x_t", "done") + tuple(f"cp{j // 2}_{'t' if j % 2 == 0 else 'tau'}"
+                                                         for j in range(2 * n_marks))
+    t, tau, _, x_t, done, *cps = dr.while_loop(state, cond, body, labels=labels, label="optical_depth")
+    if checkpoints:
+        return t, tau, x_t, done, [(cps[2 * j], cps[2 * j + 1]) for j in range(n_marks)]
     return t, tau, x_t, done
 
 
@@ -263,6 +285,10 @@ def stratified_1d(sampler, active, width: int):
     return (mi.Float(s) + u) * opaque(1.0 / spp)
 
 
+#: Checkpoints of the march to T_tot from which the march to each shading point resumes.
+QUANTILE_CHECKPOINTS = 8
+
+
 def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
                     termination: float, kappa=None, occ=None, majorant_step=None):
     """``n_points`` lighting evaluations along the ray, at depths drawn from its scattering distribution.
@@ -272,11 +298,13 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     (1 - T_tot) / K: an unbiased estimate of the single-scattering integral for any K, whose points follow
     the opacity rather than a fixed step, so that a dense surface is lit where light scatters in it and
     empty or transparent stretches cost nothing. The march toward each quantile resumes where the previous
-    one stopped. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi per unit albedo at
-    the k-th point. Returns (L (Color3f), T_tot (Float))."""
+    one stopped, or from the first march's last checkpoint below it (:data:`QUANTILE_CHECKPOINTS`): the same
+    steps, so the same points, for about 1 / QUANTILE_CHECKPOINTS of a march per point instead of the
+    stretch from the previous point. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi
+    per unit albedo at the k-th point. Returns (L (Color3f), T_tot (Float))."""
     tau_max = -math.log(max(termination, 1e-12))
     march = dict(step=step, tau_max=tau_max, kappa=kappa, occ=occ, majorant_step=majorant_step)
-    _, tau_tot, _, _ = optical_depth(medium, ray, t0, t1, active, **march)
+    _, tau_tot, _, _, cps = optical_depth(medium, ray, t0, t1, active, checkpoints=QUANTILE_CHECKPOINTS, **march)
     T_tot = dr.exp(-tau_tot)
     opacity = 1 - T_tot
     n = dr.opaque(mi.UInt32, n_points)
@@ -290,6 +318,9 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     def body(k, t, tau, L):
         u = dr.minimum((mi.Float(k) + xi) * inv_n, 0.99999994)  # a stratified sampler may give xi = 1
         tau_star = -dr.log(dr.maximum(1 - u * opacity, 1e-30))
+        for t_c, tau_c in cps:  # the first pass's last checkpoint below tau_star, if past where we are
+            later = (t_c > t) & (tau_c < tau_star)
+            t, tau = dr.select(later, t_c, t), dr.select(later, tau_c, tau)
         t, tau, t_s, found = optical_depth(medium, ray, t, t1, go, tau_star=tau_star, tau0=tau, **march)
         sigma_s, sigma_t = coefficients(medium, ray(t_s), go)
         albedo = sigma_s / dr.maximum(sigma_t, 1e-30)

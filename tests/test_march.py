@@ -101,3 +101,53 @@ def test_majorant_grid_steps(majorant_step, tol):
     fine, got = np.array(fine), np.array(got)
     assert fine.max() > 5 and np.mean(fine > 0) > 0.3  # the rays do cross the ball
     np.testing.assert_allclose(np.exp(-got), np.exp(-fine), atol=tol)
+
+
+def test_quantile_marches_resume_from_checkpoints_exactly(monkeypatch):
+    """The marches to the shading points resume from the first march's checkpoints: the same steps, so
+    the same points and the same image, bitwise, as marching each from the previous point."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators import march
+    from volcone.integrators.medium import Box, opaque
+    from volcone.integrators.occupancy import Occupancy
+
+    medium, grid = _blob_medium()
+    occ = Occupancy(grid, Box((0, 0, 0), (1, 1, 1)), 4)
+    rng = np.random.default_rng(5)
+    n = 512
+    o = np.stack([np.zeros(n), rng.uniform(0.2, 0.8, n), rng.uniform(0.2, 0.8, n)], 1)
+    d = np.stack([np.ones(n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n)], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
+    t0 = dr.maximum(t0, 0.0)
+    xi = mi.Float(rng.uniform(0, 1, n).astype(np.float32))
+
+    def shade():
+        pts = []
+
+        def lit(p, wi, active, k):
+            pts.append(p)
+            return mi.Color3f(p.x, p.y, p.z)
+
+        L, T = march.march_quantiles(medium, ray, t0, t1, mi.Bool(True), xi, lit, n_points=3, step=0.5 / 24,
+                                     termination=0.01, kappa=opaque(0.5), occ=occ)
+        dr.eval(L, T)
+        return np.array(L), np.array(T)
+
+    with_cps = shade()
+    monkeypatch.setattr(march, "QUANTILE_CHECKPOINTS", 1)  # no checkpoint: each march from the previous point
+    without = shade()
+    assert np.count_nonzero(with_cps[0]) > n  # points were lit
+    np.testing.assert_array_equal(with_cps[0], without[0])
+    np.testing.assert_array_equal(with_cps[1], without[1])
+    _, tau, _, _, cps = march.optical_depth(medium, ray, t0, t1, mi.Bool(True), step=0.5 / 24, tau_max=4.6,
+                                            kappa=opaque(0.5), occ=occ, checkpoints=8)
+    assert len(cps) == 7
+    ts, taus = np.array([np.array(c[0]) for c in cps]), np.array([np.array(c[1]) for c in cps])
+    reached = ts > np.array(t0)  # a checkpoint the march never got to stays at (t0, 0)
+    assert reached.any() and not reached.all()  # the march stops at tau_max on some rays
+    assert np.all(np.where(reached, taus, 0) <= np.array(tau) + 1e-6)
+    assert np.all(np.diff(np.where(reached, ts, np.inf), axis=0)[reached[1:]] >= 0)  # in order (a leap may pass two)
