@@ -150,4 +150,4 @@ def test_quantile_marches_resume_from_checkpoints_exactly(monkeypatch):
     reached = ts > np.array(t0)  # a checkpoint the march never got to stays at (t0, 0)
     assert reached.any() and not reached.all()  # the march stops at tau_max on some rays
     assert np.all(np.where(reached, taus, 0) <= np.array(tau) + 1e-6)
-    assert np.all(np.diff(np.where(reached, ts, np.inf), axis=0)[reached[1:]] >= 0)  # in order (a leap may pass two)
+    assert np.all(np.diff(np.where(reached, ts, 1e30), axis=0)[reached[1:]] >= 0)  # in order (a leap may pass two)
