@@ -9,7 +9,7 @@ from volcone.config import DEFAULTS, Config
 
 _LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
 
-__all__ = ["reference_payload", "reference_for", "default_estimator"]
+__all__ = ["reference_payload", "reference_for", "default_estimator", "scaled_keys"]
 
 
 def default_estimator(cfg: Config) -> str:
@@ -34,6 +34,17 @@ def reference_payload(cfg: Config, resolution) -> dict:
     return d
 
 
+def scaled_keys(cfg: Config, resolution, factors, estimator: str, spp_per_batch: int | None = None) -> dict:
+    """{factor: the reference key of ``cfg`` at ``factor`` times ``resolution`` (W, H)}: where a reference that
+    box-downsamples to ``resolution`` would be stored (``spp_per_batch`` defaults to the config's)."""
+    from .groundtruth import reference_key
+
+    w, h = resolution
+    return {f: reference_key(reference_payload(cfg, (w * f, h * f)), hide_emitters=bool(cfg.lighting["hide_emitters"]),
+                             spp_per_batch=spp_per_batch or cfg.reference["spp_per_batch"], estimator=estimator)
+            for f in factors}
+
+
 def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None, target_rel_noise=None,
                   max_time_s=None, progress=True, cache_root=None, estimator="volpath", noise_region="image",
                   use_committed=True):
@@ -48,7 +59,7 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
     from volcone.paths import cache_dir
     from volcone.scene import load_scene
 
-    from .groundtruth import MIN_BATCHES, committed_downsampled, committed_root, reference_key, render_reference
+    from .groundtruth import MIN_BATCHES, committed_downsampled, committed_root, render_reference
 
     res = tuple(resolution or cfg.camera["resolution"])
     r = cfg.reference
@@ -58,8 +69,7 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
     hide = bool(cfg.lighting["hide_emitters"])
     if use_committed and cache_root is None:  # a committed reference at 2x or 4x, averaged down: exact (box
         # filter) and about 2-4x less noisy than one rendered at this size
-        keys = {f: reference_key(reference_payload(cfg, (res[0] * f, res[1] * f)), hide_emitters=hide,
-                                 spp_per_batch=spp_per_batch, estimator=estimator) for f in (2, 4)}
+        keys = scaled_keys(cfg, res, (2, 4), estimator, spp_per_batch)
         hit = committed_downsampled(committed_root(), keys, max_spp, target_rel_noise, MIN_BATCHES, noise_region)
         if hit is not None:
             return hit

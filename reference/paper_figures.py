@@ -56,12 +56,10 @@ def committed_reference(cfg, res: int):
     """The committed reference of ``cfg`` at ``res`` x ``res`` (at that size, or box-downsampled from 2x or
     4x; :func:`volcone.reference.harness.reference_for`'s rule); ValueError naming the command that makes
     it when there is none. Never renders: a 256x256 reference takes minutes to hours."""
-    from .groundtruth import MIN_BATCHES, committed_downsampled, committed_root, reference_key
-    from .harness import default_estimator, reference_payload
+    from .groundtruth import MIN_BATCHES, committed_downsampled, committed_root
+    from .harness import default_estimator, scaled_keys
 
-    est, hide = default_estimator(cfg), bool(cfg.lighting["hide_emitters"])
-    keys = {f: reference_key(reference_payload(cfg, (res * f, res * f)), hide_emitters=hide,
-                             spp_per_batch=cfg.reference["spp_per_batch"], estimator=est) for f in (1, 2, 4)}
+    keys = scaled_keys(cfg, (res, res), (1, 2, 4), default_estimator(cfg))
     ref = committed_downsampled(committed_root(), keys, 1 << 62, REF_NOISE, MIN_BATCHES, "object")
     if ref is None:
         raise ValueError(f"volcone figures: no committed reference of config {cfg.name!r} at {res}x{res} (or 2x, "
