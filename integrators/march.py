@@ -160,7 +160,7 @@ def read_march_params(obj, p, *, shade_at: str, max_step_depth: float | None = 0
 
 
 def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, probe_mid=True, occ=None,
-                  tau_star=None, tau0=None, majorant_step=None, checkpoints: int = 0):
+                  tau_star=None, tau0=None, majorant_step=None, checkpoints: int | None = None):
     """March the optical depth from t0 (where it is tau0) toward t1; with tau_star, stop where it is reached.
 
     Simpson steps of ``step`` (world, a Float or a Python float) from t0, two extinction lookups a step (the
@@ -177,9 +177,9 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     the point inside the step where it is reached (the extinction taken as the parabola through the step's
     three values), and whether it was; or the end of the march (x = t0, found False). Resuming from the
     returned start repeats the same steps. With ``checkpoints`` C (and no tau_star) it also returns the
-    start (t, tau) of the first step past each of C - 1 marks spread evenly over [t0, t1] (t = t0, tau =
-    tau0 where the march never got there): resuming from one repeats the same steps too, so a later march
-    to a depth can start from the last checkpoint below it instead of from t0."""
+    checkpoints: the start (t, tau) of the first step past each of C marks that divide [t0, t1] into C + 1
+    equal parts (t = t0, tau = tau0 where the march never got there); resuming from one repeats the same
+    steps too, so a later march to a depth can start from the last checkpoint below it instead of from t0."""
     h = step if isinstance(step, mi.Float) else opaque(step)
     h_min = 1e-3 * h
     tau_lim = opaque(tau_max)
@@ -188,21 +188,19 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     def sig(t, act=active):
         return extinction(medium, ray(t), act)
 
-    n_marks = max(int(checkpoints) - 1, 0)
+    n_marks = checkpoints or 0
     marks = [t0 + (t1 - t0) * opaque((j + 1) / (n_marks + 1)) for j in range(n_marks)]
 
-    def cond(t, tau, s_a, x_t, done, *cps):
+    def cond(t, tau, s_a, x_t, done, cp_t, cp_tau):
         return active & ~done & (t < t1) & (tau < tau_lim)
 
-    def body(t, tau, s_a, x_t, done, *cps):
+    def body(t, tau, s_a, x_t, done, cp_t, cp_tau):
         # a step starting past mark j whose predecessor did not: the checkpoint of mark j (whole-step leaps
         # included, since a leap moves t before the step is taken)
-        cps = list(cps)
         for j in range(n_marks):
-            first = active & (t >= marks[j]) & (cps[2 * j] < marks[j])
-            cps[2 * j] = dr.select(first, t, cps[2 * j])
-            cps[2 * j + 1] = dr.select(first, tau, cps[2 * j + 1])
-        return (*_step(t, tau, s_a, x_t, done), *cps)
+            first = active & (t >= marks[j]) & (cp_t[j] < marks[j])
+            cp_t[j], cp_tau[j] = dr.select(first, t, cp_t[j]), dr.select(first, tau, cp_tau[j])
+        return (*_step(t, tau, s_a, x_t, done), cp_t, cp_tau)
 
     def _step(t, tau, s_a, x_t, done):
         h_t = h
@@ -248,15 +246,12 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
             dr.select(done, s_a, s_b), t + x, done
 
     tau_init = mi.Float(0.0) if tau0 is None else mi.Float(tau0)
-    cps0 = []
-    for _ in range(n_marks):
-        cps0 += [mi.Float(t0), mi.Float(tau_init)]
-    state = (mi.Float(t0), tau_init, sig(mi.Float(t0)), mi.Float(t0), mi.Bool(False), *cps0)
-    labels = ("t", "tau", "s_a", "x_t", "done") + tuple(f"cp{j // 2}_{'t' if j % 2 == 0 else 'tau'}"
-                                                         for j in range(2 * n_marks))
-    t, tau, _, x_t, done, *cps = dr.while_loop(state, cond, body, labels=labels, label="optical_depth")
-    if checkpoints:
-        return t, tau, x_t, done, [(cps[2 * j], cps[2 * j + 1]) for j in range(n_marks)]
+    state = (mi.Float(t0), tau_init, sig(mi.Float(t0)), mi.Float(t0), mi.Bool(False),
+             [mi.Float(t0) for _ in range(n_marks)], [mi.Float(tau_init) for _ in range(n_marks)])
+    t, tau, _, x_t, done, cp_t, cp_tau = dr.while_loop(
+        state, cond, body, labels=("t", "tau", "s_a", "x_t", "done", "cp_t", "cp_tau"), label="optical_depth")
+    if checkpoints is not None:
+        return t, tau, x_t, done, list(zip(cp_t, cp_tau))
     return t, tau, x_t, done
 
 
@@ -285,8 +280,9 @@ def stratified_1d(sampler, active, width: int):
     return (mi.Float(s) + u) * opaque(1.0 / spp)
 
 
-#: Checkpoints of the march to T_tot from which the march to each shading point resumes.
-QUANTILE_CHECKPOINTS = 8
+#: Checkpoints of the march to T_tot (at each eighth of the span) from which the march to each shading
+#: point resumes.
+QUANTILE_CHECKPOINTS = 7
 
 
 def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
@@ -299,7 +295,7 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     the opacity rather than a fixed step, so that a dense surface is lit where light scatters in it and
     empty or transparent stretches cost nothing. The march toward each quantile resumes where the previous
     one stopped, or from the first march's last checkpoint below it (:data:`QUANTILE_CHECKPOINTS`): the same
-    steps, so the same points, for about 1 / QUANTILE_CHECKPOINTS of a march per point instead of the
+    steps, so the same points, for about 1 / (QUANTILE_CHECKPOINTS + 1) of a march per point instead of the
     stretch from the previous point. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi
     per unit albedo at the k-th point. Returns (L (Color3f), T_tot (Float))."""
     tau_max = -math.log(max(termination, 1e-12))

@@ -138,13 +138,13 @@ def test_quantile_marches_resume_from_checkpoints_exactly(monkeypatch):
         return np.array(L), np.array(T)
 
     with_cps = shade()
-    monkeypatch.setattr(march, "QUANTILE_CHECKPOINTS", 1)  # no checkpoint: each march from the previous point
+    monkeypatch.setattr(march, "QUANTILE_CHECKPOINTS", 0)  # no checkpoint: each march from the previous point
     without = shade()
     assert np.count_nonzero(with_cps[0]) > n  # points were lit
     np.testing.assert_array_equal(with_cps[0], without[0])
     np.testing.assert_array_equal(with_cps[1], without[1])
     _, tau, _, _, cps = march.optical_depth(medium, ray, t0, t1, mi.Bool(True), step=0.5 / 24, tau_max=4.6,
-                                            kappa=opaque(0.5), occ=occ, checkpoints=8)
+                                            kappa=opaque(0.5), occ=occ, checkpoints=7)
     assert len(cps) == 7
     ts, taus = np.array([np.array(c[0]) for c in cps]), np.array([np.array(c[1]) for c in cps])
     reached = ts > np.array(t0)  # a checkpoint the march never got to stays at (t0, 0)
