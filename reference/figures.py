@@ -35,7 +35,7 @@ def signed_relative_difference(a: Any, ref: Any) -> np.ndarray:
     x, r = as_rgb(a, "signed_relative_difference: image"), as_rgb(ref, "signed_relative_difference: reference")
     if x.shape != r.shape:
         raise ValueError(f"signed_relative_difference: image has shape {x.shape}, reference {r.shape}")
-    return (np.asarray(x, np.float64) - r) @ LUMINANCE_WEIGHTS / _mean(r)
+    return (np.asarray(x, np.float64) - r) @ LUMINANCE_WEIGHTS / metrics._mean_ref(r)
 
 
 def relative_noise_map(ref: Any, ref_stderr: Any) -> np.ndarray:
@@ -45,14 +45,7 @@ def relative_noise_map(ref: Any, ref_stderr: Any) -> np.ndarray:
     r, s = as_rgb(ref, "relative_noise_map: reference"), as_rgb(ref_stderr, "relative_noise_map: ref_stderr")
     if s.shape != r.shape:
         raise ValueError(f"relative_noise_map: ref_stderr has shape {s.shape}, reference {r.shape}")
-    return np.abs(np.asarray(s, np.float64)) @ LUMINANCE_WEIGHTS / _mean(r)
-
-
-def _mean(r: np.ndarray) -> float:
-    m = float(np.mean(r))
-    if not m > 0.0:
-        raise ValueError(f"side_by_side: the reference mean is {m}, must be > 0 to normalize by it")
-    return m
+    return np.abs(np.asarray(s, np.float64)) @ LUMINANCE_WEIGHTS / metrics._mean_ref(r)
 
 
 def _nice_ceil(x: float) -> float:
@@ -77,8 +70,7 @@ def symmetric_scale(diffs: Sequence[np.ndarray], mask: np.ndarray | None = None,
     """
     if len(diffs) == 0:
         raise ValueError("symmetric_scale: no difference maps")
-    use = mask if mask is not None and np.any(mask) else None
-    p = [float(np.percentile(np.abs(d[use] if use is not None else d), percentile)) for d in diffs]
+    p = [_percentile(d, mask, percentile) for d in diffs]
     s = math.sqrt(min(p) * max(p))
     return _nice_ceil(s) if s > 0 and math.isfinite(s) else 1e-3
 
@@ -184,8 +176,10 @@ def side_by_side(images: Sequence[Any], labels: Sequence[str], out_path: str | o
     _save(fig, out_path, fmt)
 
 
-def _percentile(d: np.ndarray, mask: np.ndarray) -> float:
-    return float(np.percentile(np.abs(d[mask] if np.any(mask) else d), SCALE_PERCENTILE))
+def _percentile(d: np.ndarray, mask: np.ndarray | None, percentile: float = SCALE_PERCENTILE) -> float:
+    """``percentile`` of |d| on ``mask`` (all pixels where it is None or empty)."""
+    use = mask is not None and np.any(mask)
+    return float(np.percentile(np.abs(d[mask] if use else d), percentile))
 
 
 def _is_reference(im: np.ndarray, reference) -> bool:
@@ -205,7 +199,8 @@ def _title(label: str, seconds: float | None, im: np.ndarray, reference, ref_std
     parts = [] if seconds is None else [f"{seconds:.3g} s"]
     if _is_reference(im, reference):
         if ref_stderr is not None:
-            noise = float(np.sqrt(np.mean(np.square(np.asarray(ref_stderr, np.float64))))) / _mean(reference)
+            rms = float(np.sqrt(np.mean(np.square(np.asarray(ref_stderr, np.float64)))))
+            noise = rms / metrics._mean_ref(np.asarray(reference))
             parts.append(f"its noise {noise:.3f}")
     elif reference is not None and ref_stderr is not None:
         parts.append(f"rel. RMSE {metrics.relative_noise_corrected_rmse(im, reference, ref_stderr):.3f}")
