@@ -121,3 +121,24 @@ def test_the_grid_is_read_once_and_again_after_an_update():
     b = render_with(integ, scene)
     assert integ.builds["grid"] == 2 and integ.builds["pyramid"] == 2
     assert not np.allclose(a, b)
+
+
+def test_a_second_render_with_an_envmap_and_a_floor_rebuilds_nothing():
+    """The keys of emitters and shapes hash their transforms by value: the prefiltered sky, the surfaces'
+    scene and their tables are built once (hashed by address they were rebuilt at every render)."""
+    import mitsuba as mi
+
+    from volcone.config import load_config
+    from volcone.scene import scene_dict
+
+    d = scene_dict(load_config("engine_floor").replace(volume={"downsample": 8}), spp=2, resolution=(8, 8),
+                   integrator=None)
+    (sky,) = [k for k, v in d.items() if isinstance(v, dict) and v.get("type") == "constant"]
+    d[sky] = {"type": "envmap", "bitmap": mi.Bitmap(np.random.default_rng(1).uniform(0.2, 3, (8, 16, 3))
+                                                    .astype(np.float32))}
+    scene = mi.load_dict(d)
+    integ = mi.load_dict(GC)
+    render_with(integ, scene, spp=2)
+    render_with(integ, scene, spp=2)
+    assert integ.builds["env_surface_sky"] == integ.builds["env_sphere"] == 1
+    assert integ.builds["surface_scene"] == integ.builds["surface_tables"] == 1
