@@ -105,6 +105,13 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         key, pins = token
         return self.cached("grid", key, lambda: (medium_grid(scene, self.plugin), pins))[0]
 
+    def prefiltered_env(self, env, kind: str, half_angle_deg: float, kernel: str, env_key: str | None = None):
+        """The environment ``env`` prefiltered over cones of ``half_angle_deg`` (``kernel``: "cosine" or
+        "uniform", :func:`~.env_filter.prefilter`) for the cones of ``kind``, cached on the environment's
+        content (``env_key``, its :func:`~.keys.plugin_key` if not given) and the cone."""
+        key = content_key(env_key or plugin_key(env), half_angle_deg, kernel)
+        return self.cached(f"env_{kind}", key, lambda: FilteredEnvironment(prefilter(env, half_angle_deg, kernel)))
+
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
                        with_lobes: bool = True, prefilter_env: bool = True):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
@@ -127,8 +134,7 @@ class VolconeIntegrator(mi.SamplingIntegrator):
                 kinds.append(("sphere", lobes.sphere_half_angle_deg, "uniform"))
             env_key = plugin_key(read.env)
             for kind, ha, kernel in kinds:
-                filtered[kind] = self.cached(f"env_{kind}", content_key(env_key, ha, kernel),
-                                             lambda: FilteredEnvironment(prefilter(read.env, ha, kernel)))
+                filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key)
         return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes,
                         filtered=filtered)
 

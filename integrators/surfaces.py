@@ -46,7 +46,7 @@ import mitsuba as mi
 import numpy as np
 
 from .cone_kernels import DeviceTables, cell_directions, cone_transmittance
-from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
+from .env_filter import needs_prefilter
 from .keys import content_key, plugin_key
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
@@ -257,9 +257,7 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
     reach_max = _reach_max(surf_scene, lt)
     sky_ha = sky_half_angle_deg(n_sky)
     if o.env_prefilter and needs_prefilter(lt.env):  # the sky's mean over each sky cone (env_filter)
-        lt.filtered["surface_sky"] = integ.cached(
-            "env_surface_sky", content_key(plugin_key(lt.env), sky_ha),
-            lambda: FilteredEnvironment(prefilter(lt.env, sky_ha, "uniform")))
+        lt.filtered["surface_sky"] = integ.prefiltered_env(lt.env, "surface_sky", sky_ha, "uniform")
     sun_ha = [max(s.half_angle_deg, o.shadow_min_angle) for s in lt.suns]
     wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
         [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)]
