@@ -17,6 +17,7 @@ from .gaussian_options import PRESETS, read_options
 from .gaussian_setup import GaussianConeSetup, prepare
 from .march import box_span, march_quantiles, march_steps, stratified_1d
 from .medium import R2, opaque
+from .render_loop import render_stratified
 from .scene_lighting import UnsupportedSceneError
 from .surfaces import surface_setup
 
@@ -106,8 +107,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - K, the number of shading points per pixel sample with ``shading=sampled``: 1..256. (Default: preset's)
      * - stratify
        - |bool|
-       - With ``shading=sampled`` under Mitsuba's ``independent`` sampler, stratify the quantile offset over
-         each pixel's samples by their index (the ``multijitter`` and other stratifying samplers do it
+       - Under Mitsuba's ``independent`` sampler, stratify each pixel's sample positions (jittered over
+         distinct cells of the pixel, :mod:`.render_loop`) and, with ``shading=sampled``, the quantile offset
+         over its samples by their index (the ``multijitter`` and other stratifying samplers do both
          themselves; unbiased either way). (Default: true)
      * - opacity_length
        - |string|
@@ -221,6 +223,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
         # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
         rotation = None if sample is None else sample[1] * (2 * math.pi)
         return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation)
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's
+        sample positions are stratified (:func:`~.render_loop.render_stratified`)."""
+        s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        if self.options.stratify and s.sampler().class_name() == "IndependentSampler":
+            return render_stratified(self, scene, s, seed, spp, develop, evaluate)
+        return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         o = self.options

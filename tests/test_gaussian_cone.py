@@ -171,17 +171,16 @@ def test_sampled_shading_points_are_unbiased():
 
 @pytest.mark.slow
 def test_stratified_quantiles_under_the_independent_sampler():
-    """Under Mitsuba's independent sampler the quantile offset is stratified over each pixel's samples by
-    their index: the same mean as without (unbiased; measured 0.1 % apart), less noise (measured 0.61x here,
-    where the pixel footprint is a few voxels; 0.87x and 0.92x on engine_moderate and bonsai_moderate so
-    downsampled, whose noise is mostly the pixel's own); under multijitter, which stratifies itself, the
-    option changes nothing."""
+    """Under Mitsuba's independent sampler the pixel positions are jittered over distinct cells of the pixel
+    (tests/test_render_loop.py) and the quantile offset is stratified over each pixel's samples by their
+    index: the same mean as without (unbiased; measured 0.01 % apart), less noise (measured 0.36x here; 0.61x
+    with the quantiles alone); under multijitter, which stratifies both itself, the option changes nothing."""
     scene = config_scene("vis_male_moderate", res=32, volume={"downsample": 4}, camera={"sampler": "independent"})
     on = [render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True) for s in (1, 2)]
     off = [render_with("gaussian_cone", scene, spp=16, seed=s, stratify=False, hide_emitters=True) for s in (1, 2)]
     assert abs(np.mean(on) / np.mean(off) - 1) < 0.01, (np.mean(on), np.mean(off))
     noise = lambda a, b: np.sqrt(np.mean((a - b) ** 2))  # noqa: E731
-    assert noise(*on) < 0.8 * noise(*off)
+    assert noise(*on) < 0.6 * noise(*off)
     mj = config_scene("bonsai", volume={"downsample": 8})
     np.testing.assert_array_equal(render_with("gaussian_cone", mj, spp=8, seed=3),
                                   render_with("gaussian_cone", mj, spp=8, seed=3, stratify=False))

@@ -1,0 +1,123 @@
+"""Mitsuba's render loop, in Python, with the pixel positions stratified over each pixel's samples.
+
+Mitsuba's ``SamplingIntegrator.render`` draws each sample's position in its pixel from the scene's sampler:
+under ``independent`` the positions of one pixel's samples are independent, and on the edges of a volume
+(where a pixel's value changes fastest) that noise is most of the image's error. :func:`render_stratified`
+is that loop with jittered positions: the pixel is cut into an m x n grid of M >= spp cells, sample s of a
+pixel sits at a uniform point of cell (a s + b) mod M, with a (a unit mod M) and b (uniform) hashed from
+the pixel and the seed. Every position is uniform in its pixel, so the estimate is unbiased; a pixel's
+samples fall into distinct cells; and the per-pixel permutation keeps the cells independent of the sample
+index s, which the integrator's own stratification (:func:`~.march.stratified_1d`) uses: without it the two
+would pair the same strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
+Mitsuba's loop (film preparation, sensor rays, alpha, the film's filter).
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+#: at most this many samples in one wavefront (Mitsuba's own limit for one pass)
+MAX_WAVEFRONT = 2 ** 32
+
+
+def strata_grid(spp: int) -> tuple[int, int]:
+    """(m, n): the cells of a pixel, m across and n down, m n >= spp, as square as possible."""
+    m = max(1, math.ceil(math.sqrt(spp)))
+    return m, max(1, math.ceil(spp / m))
+
+
+def units_mod(M: int) -> list[int]:
+    """The multipliers a of the cell permutation (a s + b) mod M: the units mod M other than +-1 (a plain
+    rotation, which keeps the cells in the order of s), all of them where there are no others."""
+    units = [a for a in range(1, M) if math.gcd(a, M) == 1] or [0]
+    return [a for a in units if a not in (1, M - 1)] or units
+
+
+def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.Point2f) -> mi.Vector2f:
+    """Position in its pixel, in [0, 1)^2, of sample ``s`` of ``spp`` (``u`` uniform in [0, 1)^2): the
+    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid`, a and b hashed per pixel and seed."""
+    m, n = strata_grid(spp)
+    M = m * n
+    units = units_mod(M)
+    h = mi.sample_tea_32(pixel, dr.opaque(mi.UInt32, (2654435761 * int(seed) + 1) & 0xFFFFFFFF))
+    M_u = dr.opaque(mi.UInt32, M)
+    a = dr.gather(mi.UInt32, mi.UInt32(units), h[0] % dr.opaque(mi.UInt32, len(units)))
+    cell = (a * s + h[1] % M_u) % M_u
+    m_u = dr.opaque(mi.UInt32, m)
+    row = cell // m_u
+    col = cell - row * m_u
+    # opaque: a new spp does not recompile the kernel
+    return mi.Vector2f((mi.Float(col) + u.x) * dr.opaque(mi.Float, 1.0 / m),
+                       (mi.Float(row) + u.y) * dr.opaque(mi.Float, 1.0 / n))
+
+
+def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: int = 0,
+                      develop: bool = True, evaluate: bool = True, jitter: bool = True):
+    """Render ``scene`` with ``integrator.sample`` as Mitsuba's ``render`` does in one pass, the positions
+    of each pixel's samples jittered over its cells (:func:`jittered_offsets`; ``jitter=False``: drawn from
+    the sampler, as Mitsuba does). Returns the developed image (``develop``), or an empty tensor with the
+    film holding the result."""
+    if isinstance(sensor, int):
+        sensor = scene.sensors()[sensor]
+    film = sensor.film()
+    sampler = sensor.sampler().clone()
+    if spp:
+        sampler.set_sample_count(spp)
+    spp = sampler.sample_count()
+    sampler.set_samples_per_wavefront(spp)
+    size = film.crop_size()
+    border = film.rfilter().border_size() if film.sample_border() else 0
+    size = size + 2 * border
+    n_pixels = int(size[0]) * int(size[1])
+    width = n_pixels * spp
+    if width > MAX_WAVEFRONT:
+        raise ValueError(f"{integrator.plugin}: {n_pixels} pixels x {spp} spp = {width} samples in one pass; "
+                         f"accepted: at most {MAX_WAVEFRONT} (lower the resolution or the spp)")
+    sampler.seed(seed, width)
+    film.prepare(integrator.aov_names())
+
+    idx = dr.arange(mi.UInt32, width)
+    spp_u = dr.opaque(mi.UInt32, spp)
+    pixel = idx // spp_u
+    s = idx - pixel * spp_u
+    pos = mi.Vector2i()
+    pos.y = mi.Int32(pixel // dr.opaque(mi.UInt32, int(size[0])))
+    pos.x = mi.Int32(pixel) - pos.y * int(size[0])
+    pos += mi.Vector2i(film.crop_offset()) - border
+    u = sampler.next_2d()
+    pos_f = mi.Vector2f(pos) + (jittered_offsets(pixel, s, spp, seed, u) if jitter else u)
+    scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+    offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+    time = mi.Float(sensor.shutter_open())
+    if sensor.shutter_open_time() > 0:
+        time += sampler.next_1d() * sensor.shutter_open_time()
+    wavelength = sampler.next_1d() if mi.is_spectral else mi.Float(0)
+    ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
+    ray.scale_differential(dr.rsqrt(mi.Float(spp)))
+
+    L, valid, aovs = integrator.sample(scene, sampler, ray, None, mi.Bool(True))
+    block = film.create_block()
+    block.set_coalesce(block.coalesce() and spp >= 4)
+    value = L * weight
+    if mi.is_spectral:
+        rgb = mi.spectrum_to_srgb(value, ray.wavelengths)
+    elif mi.is_monochromatic:
+        rgb = mi.Color3f(value.x)
+    else:
+        rgb = value
+    alpha = dr.select(valid, mi.Float(1), mi.Float(0))
+    channels = [rgb.x, rgb.y, rgb.z] + ([alpha] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else [])
+    block.put(pos_f, channels + [mi.Float(1)] + list(aovs))
+    film.put_block(block)
+    if not develop:
+        return mi.TensorXf([])
+    image = film.develop()
+    if evaluate:
+        dr.eval(image)
+    return image
+
+
+__all__ = ["MAX_WAVEFRONT", "jittered_offsets", "render_stratified", "strata_grid", "units_mod"]
