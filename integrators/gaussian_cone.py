@@ -146,6 +146,17 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
+     * - sphere_stride
+       - |int|
+       - With ``shading=sampled``: trace every q-th cone of the sphere of cones at each shading point,
+         weighted q, the first drawn per pixel sample and the shading points of one sample taking successive
+         subsets (unbiased against all ``sphere_cones``, at 1/q of their cost); 1 traces them all.
+         (Default: 4; ``paper`` and ``improved``: 1)
+     * - sky_stride
+       - |int|
+       - The same for the 12 sky cones of a surface point: every q-th, weighted q, the first drawn per
+         pixel sample. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
+         ``improved``: 1)
      * - env_prefilter
        - |bool|
        - Light each cone with the environment's mean radiance over the cone (an ``envmap`` prefiltered per
@@ -204,7 +215,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
                                   o.split_near_field, b.occ, sample, o.sampled_axes)
 
-    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None):
+    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None, subset=None):
         """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);
         ``surfaces`` (a :class:`~.surfaces.SurfaceLighting`, or None) occlude every cone by a ray test."""
         if self.options.emission_absorption:
@@ -222,7 +233,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
             cone_T = surfaces.occluding(cone_T, sample)
         # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
         rotation = None if sample is None else sample[1] * (2 * math.pi)
-        return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation)
+        return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation,
+                                      subset=subset)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's
@@ -231,6 +243,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if self.options.stratify and s.sampler().class_name() == "IndependentSampler":
             return render_stratified(self, scene, s, seed, spp, develop, evaluate)
         return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
+
+    def subset_first(self, sampler, active, q: int):
+        """The first cone of a subset of stride ``q`` (uniform in [0, q), drawn from the sampler: a dimension
+        of its own, which ``multijitter`` stratifies), or None (q = 1) to trace every cone."""
+        if q == 1:
+            return None
+        return dr.minimum(mi.UInt32(sampler.next_1d(active) * opaque(q)), dr.opaque(mi.UInt32, q - 1))
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         o = self.options
@@ -248,10 +267,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
             n = dr.width(ray.d.x)
             xi = stratified_1d(sampler, active, n) if o.stratify else sampler.next_1d(active)
             u0 = sampler.next_2d(active) if o.cone_sampling else None
+            first = self.subset_first(sampler, active, o.sphere_stride)
 
             def lit_at(p, wi, lit, k):
                 u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
-                return self.inscattered(b, p, wi, lit, u, surf)
+                # the points of one pixel sample take successive subsets of the sphere of cones
+                sub = None if first is None else ((first + k) % dr.opaque(mi.UInt32, o.sphere_stride),
+                                                  o.sphere_stride)
+                return self.inscattered(b, p, wi, lit, u, surf, sub)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
             L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at, n_points=o.shading_points,
@@ -265,7 +288,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if surf is not None:  # the surface's direct lighting, seen through the medium in front of it
             hit = si.is_valid()
             u_sky, u_cone = sampler.next_2d(hit), sampler.next_2d(hit) if o.cone_sampling else None
-            L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone)
+            first = self.subset_first(sampler, hit, o.sky_stride)
+            L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone,
+                                                           None if first is None else (first, o.sky_stride))
         if b.lighting.env is not None and not o.hide_emitters:
             bg = b.lighting.env_radiance(ray.d, mi.Bool(True))
             L += dr.select(active, T, 1.0) * (bg if surf is None else dr.select(si.is_valid(), 0.0, bg))

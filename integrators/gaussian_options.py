@@ -20,6 +20,8 @@ class GaussianConeOptions:
     shadow_distance: float = -1.0
     shadow_min_angle: float = 0.1
     sphere_cones: int = 8
+    sphere_stride: int = 4
+    sky_stride: int = 12
     env_prefilter: bool = True
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
@@ -61,14 +63,15 @@ PRESETS = {
     # (opacity_length="unit" keeps the per-world-unit variant).
     "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, analytic_first=True,
                      near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False, sampled_axes=False,
-                     max_step_depth=math.inf, shading="steps", shading_points=1),
+                     max_step_depth=math.inf, shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
     "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, near_field=2.0, near_min=3.0,
-                        cone_sampling=False, sampled_axes=False, shading="steps", shading_points=1),
+                        cone_sampling=False, sampled_axes=False, shading="steps", shading_points=1,
+                        sphere_stride=1, sky_stride=1),
     # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
     # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
     # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
@@ -85,7 +88,10 @@ PRESETS = {
     #     sub-cone's radius is 8 sigma_0 and r_c = 8 sigma, so that the first Gaussians are as wide as the
     #     finest level allows and no wider: their one-voxel blur no longer reaches a dense surface the
     #     cone only grazes (the half-space at 80 degrees 0.80 -> 0.98 of its closed form; 2-3x lower error
-    #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate; 1.0-1.25x the time).
+    #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate; 1.0-1.25x the time);
+    # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
+    #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
+    #     error^2 x time on the configs with both lobes, 3-4x with surfaces).
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
@@ -103,6 +109,8 @@ _READERS = {
     "shadow_distance": ("float", dict(hi=1e30)),
     "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
     "sphere_cones": ("int", dict(lo=2, hi=64)),
+    "sphere_stride": ("int", dict(lo=1, hi=64)),
+    "sky_stride": ("int", dict(lo=1, hi=64)),
     "env_prefilter": ("bool", {}),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),

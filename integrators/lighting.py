@@ -104,11 +104,13 @@ class Lighting:
         f = self.filtered.get(kind)
         return self.env_radiance(d, active) if f is None else f.eval(d, active)
 
-    def ambient(self, p, wi, active, cone_T, rotation=None):
+    def ambient(self, p, wi, active, cone_T, rotation=None, subset=None):
         """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones.
 
         ``rotation`` (radians, Float): turn the sphere of cones about wi by this angle, so that a random angle
-        per pixel sample averages its fixed directions out."""
+        per pixel sample averages its fixed directions out. ``subset`` (first (UInt32), stride q (int)): trace
+        only the sphere cones first, first + q, ..., each weighted q: with ``first`` uniform in [0, q) an
+        unbiased estimate of the whole sphere at 1/q of its cost."""
         S = mi.Color3f(0.0)
         lob = self.lobes
         L_ao = opaque(self.L_ao)
@@ -130,6 +132,8 @@ class Lighting:
                 S += opaque(w) * self.cone_radiance("sphere", d, active)
             return S
         n = dr.opaque(mi.UInt32, len(lob.sphere_weights))
+        first, stride = (mi.UInt32(0), 1) if subset is None else subset
+        q, wq = dr.opaque(mi.UInt32, stride), opaque(stride)
 
         def cond(k, S):
             return active & (k < n)
@@ -138,20 +142,21 @@ class Lighting:
             d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
             T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_ao),
                        active)
-            return k + 1, S + dr.gather(mi.Float, self.sph_w, k) * self.cone_radiance("sphere", d, active) * T
+            w = dr.gather(mi.Float, self.sph_w, k) * wq
+            return k + q, S + w * self.cone_radiance("sphere", d, active) * T
 
-        _, S = dr.while_loop((mi.UInt32(0), S), cond, body, labels=("k", "S"), label="sphere_cones")
+        _, S = dr.while_loop((mi.UInt32(first), S), cond, body, labels=("k", "S"), label="sphere_cones")
         return S
 
-    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None):
+    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None, subset=None):
         """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
-        ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``: see
+        ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``, ``subset``: see
         :meth:`ambient`."""
         S = mi.Color3f(0.0)
         if self.env is not None:
-            S += self.ambient(p, wi, active, cone_T, rotation) if ambient is None else ambient
+            S += self.ambient(p, wi, active, cone_T, rotation, subset) if ambient is None else ambient
         if not self.suns:
             return S
         L_sh = opaque(self.L_sh)

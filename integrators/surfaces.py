@@ -171,12 +171,13 @@ class SurfaceLighting:
 
     # ------------------------------------------------------------ shading
 
-    def radiance(self, si, active, u, sample=None):
+    def radiance(self, si, active, u, sample=None, subset=None):
         """Radiance leaving the surface point ``si`` toward the camera (``si.wi``): direct lighting by each
         sun and by the environment, through the medium (cones) and the other surfaces (ray tests).
 
         ``u``: a 2D uniform sample per lane (turns and jitters the sky cones); ``sample``: the cones' own 2D
-        sample (``cone_sampling``) or None."""
+        sample (``cone_sampling``) or None; ``subset`` (first (UInt32), stride q): trace only the sky cones
+        first, first + q, ..., each weighted q (unbiased for ``first`` uniform in [0, q))."""
         active = mi.Bool(active) & si.is_valid()
         lt = self.lighting
         bsdf, ctx = si.bsdf(), mi.BSDFContext()
@@ -203,7 +204,8 @@ class SurfaceLighting:
         n = dr.select(si.wi.z < 0, -si.sh_frame.n, si.sh_frame.n)  # the side the camera sees
         frame = mi.Frame3f(n)
         n_cones = dr.opaque(mi.UInt32, self.n_sky)
-        w = opaque(math.pi / self.n_sky)
+        first, stride = (mi.UInt32(0), 1) if subset is None else subset
+        q, w = dr.opaque(mi.UInt32, stride), opaque(stride * math.pi / self.n_sky)
 
         def cond(k, L):
             return active & (k < n_cones)
@@ -217,9 +219,9 @@ class SurfaceLighting:
             # the axis is a random direction of its cell: its near field needs no direction drawn in the cone
             T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None)
             f_over_cos = f / dr.maximum(d_loc.z, 1e-6)  # the cell's pi / n is cosine-weighted already
-            return k + 1, L + dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
+            return k + q, L + dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
 
-        _, L = dr.while_loop((mi.UInt32(0), L), cond, body, labels=("k", "L"), label="sky_cones")
+        _, L = dr.while_loop((mi.UInt32(first), L), cond, body, labels=("k", "L"), label="sky_cones")
         return L
 
 

@@ -28,6 +28,14 @@ RES = (64, 64)
 #: samples per pixel (counts the multijitter sampler keeps; it rounds others up), each preset's so that its
 #: cone noise is below its error (``python3 tests/test_accuracy.py`` prints both)
 SPP = {"paper": 4, "improved": 16, "sampled": 144, "accurate": 36}
+#: ``sampled`` where the scene has both lobes (a sphere of cones): 256 spp, about the cost of the 144 at
+#: which THRESHOLDS were measured before it traced a quarter of the sphere per shading point (sphere_stride
+#: 4: 1.8x cheaper per sample on bonsai_moderate), so that the check is at equal cost
+SPP_CASE = {(c, "sampled"): 256 for c, model in CASES.items() if model == "both"}
+
+
+def spp(name, preset) -> int:
+    return SPP_CASE.get((name, preset), SPP[preset])
 #: (config, preset) pairs against a threshold: paper and sampled on every config (for the comparison),
 #: improved and accurate on one config of each lighting model, dense and moderate between them
 _EXTRA = {"vis_male": "improved", "engine_moderate": "improved", "bonsai": "improved",
@@ -88,7 +96,7 @@ _pyramids: dict = {}  # (config, pyramid mode) -> the pyramid slot of an integra
 
 @functools.lru_cache(maxsize=None)  # 64x64 images: the comparison and the margins reuse them
 def render(name, preset, seed=0) -> np.ndarray:
-    """gaussian_cone's image of config ``name`` with ``preset`` at RES, SPP[preset], ``seed``: (h, w, 3).
+    """gaussian_cone's image of config ``name`` with ``preset`` at RES, :func:`spp`, ``seed``: (h, w, 3).
 
     The pyramid of the medium (seconds per full-resolution volume) is handed on between the integrators of
     the same config and pyramid mode (the integrator checks the slot's key and rebuilds it if it differs)."""
@@ -104,7 +112,8 @@ def render(name, preset, seed=0) -> np.ndarray:
         del _pyramids[other]
     if slot in _pyramids:  # the integrator's cache slot (key, value): a changed key rebuilds it
         integ._cache["pyramid"] = _pyramids[slot]
-    img = np.array(mi.render(_scene(name), integrator=integ, spp=SPP[preset], seed=seed), np.float64)[..., :3]
+    img = np.array(mi.render(_scene(name), integrator=integ, spp=spp(name, preset), seed=seed),
+                   np.float64)[..., :3]
     _pyramids[slot] = integ._cache["pyramid"]
     img.flags.writeable = False
     return img
@@ -145,7 +154,7 @@ def table():
     yield rows
     print("\n| config (model) | preset | spp | error | reference noise | error / noise |\n|---|---|---|---|---|---|")
     for (name, preset), m in rows.items():
-        print(f"| {name} ({CASES[name]}) | {preset} | {SPP[preset]} | {m['rel_rmse_corrected']:.3f} | "
+        print(f"| {name} ({CASES[name]}) | {preset} | {spp(name, preset)} | {m['rel_rmse_corrected']:.3f} | "
               f"{m['ref_rel_noise']:.4f} | {m['rel_rmse_corrected'] / m['ref_rel_noise']:.1f} |")
 
 

@@ -170,6 +170,21 @@ def test_sampled_shading_points_are_unbiased():
 
 
 @pytest.mark.slow
+def test_a_subset_of_the_sphere_of_cones_is_unbiased():
+    """sphere_stride 4 (two of the 8 sphere cones per shading point, the subset drawn per pixel sample) and 1
+    (all 8) estimate the same image of a scene with both lobes: means within 0.5 % (measured 0.05 %), and
+    at most 2 % of the pixels 4 standard deviations apart (measured 0.06 %)."""
+    scene = config_scene("bonsai_moderate", res=24, volume={"downsample": 8})
+    runs = {q: [render_with("gaussian_cone", scene, spp=64, seed=s, sphere_stride=q, hide_emitters=True)
+                for s in (1, 2, 3)] for q in (1, 4)}
+    m1, m4 = np.mean(runs[1]), np.mean(runs[4])
+    assert abs(m4 / m1 - 1) < 0.005, (m1, m4)
+    a, b = np.mean(runs[1], axis=0), np.mean(runs[4], axis=0)
+    sd = np.sqrt((np.var(runs[1], axis=0, ddof=1) + np.var(runs[4], axis=0, ddof=1)) / 3) + 1e-6 * a.max()
+    assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
+
+
+@pytest.mark.slow
 def test_stratified_quantiles_under_the_independent_sampler():
     """Under Mitsuba's independent sampler the pixel positions are jittered over distinct cells of the pixel
     (tests/test_render_loop.py) and the quantile offset is stratified over each pixel's samples by their

@@ -155,6 +155,17 @@ def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, tol):
     assert abs(got / cf - 1) < tol, (got, cf)
 
 
+def test_one_sky_cone_per_sample_is_unbiased():
+    """sky_stride 12 (one of the 12 sky cones per surface point, drawn per pixel sample; the default) and 1
+    (all 12) give the same floor under a slab, within 1 % over 4 seeds (measured +0.2 % +- 0.16 % over 8;
+    one render of 256 spp has 0.5 % noise)."""
+    scene = _floor_under_slab(0.2, "sky")
+    mean = lambda q: np.mean([centre_value(render_with("gaussian_cone", scene, spp=256, seed=s,  # noqa: E731
+                                                       hide_emitters=True, sky_stride=q)) for s in range(4)])
+    one, every = mean(12), mean(1)
+    assert abs(one / every - 1) < 0.01, (one, every)
+
+
 # ---------------------------------------------------------------- volpath (max_depth 2)
 
 
