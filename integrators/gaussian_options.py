@@ -28,7 +28,7 @@ class GaussianConeOptions:
     opacity_length: str = "voxel"
     pyramid_resolution: int = 0
     amplitude: str = "unit"
-    r_sigma: float = 8.0
+    r_sigma: float = 16.0
     initial_step: float = 3.0
     analytic_first: bool = False
     # the unfiltered near field at the apex
@@ -85,10 +85,11 @@ PRESETS = {
     #     a wide cone's paths through the medium around the apex are sampled rather than represented by the
     #     sub-cone axes (a homogeneous slab is then exact at any half-angle); (4) each sub-cone's Gaussian
     #     samples continue along its sampled direction (sampled_axes), the near field runs until the
-    #     sub-cone's radius is 8 sigma_0 and r_c = 8 sigma, so that the first Gaussians are as wide as the
+    #     sub-cone's radius is 8 sigma_0 and r_c = 16 sigma, so that the first Gaussians are as wide as the
     #     finest level allows and no wider: their one-voxel blur no longer reaches a dense surface the
     #     cone only grazes (the half-space at 80 degrees 0.80 -> 0.98 of its closed form; 2-3x lower error
-    #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate; 1.0-1.25x the time);
+    #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate at r_c = 8 sigma, and
+    #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces).

@@ -190,7 +190,7 @@ class SurfaceLighting:
             lit &= self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, sample)), lit)
             if self.sampled_sun_axes and sample is not None:
                 # a single cone's Gaussians along the direction its near field follows (sampled_axes): along
-                # the fixed axis, the far field of a thin cone (r_sigma 8) is a ray that does not average
+                # the fixed axis, the far field of a thin cone (r_sigma 8-16) is a ray that does not average
                 # over the sun's disk, and the shadow's penumbra beyond the near field comes out too hard
                 a = in_cone(d, ha, sample)
                 T = self.cone_T(f"surface_sun{i}", si.p, a, self.reach(si.p, a, ha, lit), lit, None)

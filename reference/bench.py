@@ -44,6 +44,7 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("steps of 1 voxel", {"step_size": 1.0}, None),
     ("object space 128", {"light_cache": 128}, None),
     ("not stratified", {"stratify": False}, "independent"),
+    ("every sphere and sky cone", {"sphere_stride": 1, "sky_stride": 1}, None),
     ("accurate", {"preset": "accurate"}, None),
 ]
 DEFAULT_LABEL = "default"

@@ -42,16 +42,17 @@ _EXTRA = {"vis_male": "improved", "engine_moderate": "improved", "bonsai": "impr
           "vis_male_moderate": "accurate", "engine": "accurate", "bonsai_moderate": "accurate"}
 MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # by config: one scene at a time
 
-#: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4
+#: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4; the
+#: default's re-measured with r_sigma 16 and the sphere strides (lower on four configs, engine's unchanged)
 THRESHOLDS = {
-    ("vis_male", "sampled"): 0.0484, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
+    ("vis_male", "sampled"): 0.0362, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
     ("engine", "sampled"): 0.0431, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
-    ("bonsai", "sampled"): 0.0438, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
-    ("vis_male_moderate", "sampled"): 0.0184, ("vis_male_moderate", "paper"): 0.8057,
+    ("bonsai", "sampled"): 0.0290, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
+    ("vis_male_moderate", "sampled"): 0.0159, ("vis_male_moderate", "paper"): 0.8057,
     ("vis_male_moderate", "accurate"): 0.1679,
     ("engine_moderate", "sampled"): 0.0269, ("engine_moderate", "paper"): 0.7849,
     ("engine_moderate", "improved"): 0.1183,
-    ("bonsai_moderate", "sampled"): 0.0277, ("bonsai_moderate", "paper"): 0.4485,
+    ("bonsai_moderate", "sampled"): 0.0230, ("bonsai_moderate", "paper"): 0.4485,
     ("bonsai_moderate", "accurate"): 0.2387,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x, except for
@@ -60,6 +61,8 @@ THRESHOLDS = {
 #: The corrected error still holds there: it subtracts mean(stderr^2), a third of the squared error at
 #: most, and that mean over 12288 pixel values of stderr^2 estimated from 26-61 batches is known to < 1 %.
 REF_NOISE_RATIO = {(c, "sampled"): 1.5 for c in ("vis_male_moderate", "engine_moderate", "bonsai_moderate")}
+#: and on bonsai, whose default's error (2.8 %) came within 2.6x of its reference's noise with r_sigma 16
+REF_NOISE_RATIO[("bonsai", "sampled")] = 2.0
 
 
 def _no_render(*args, **kwargs):
