@@ -10,14 +10,23 @@ from scipy import ndimage
 from .medium import Box, opaque
 
 
-def block_max(sigma_t: np.ndarray, block: int) -> np.ndarray:
-    """Max of sigma_t (z, y, x) over blocks of block^3 voxels, dilated by one voxel first: the trilinear
-    lookups of a block reach half a voxel beyond it."""
-    a = ndimage.maximum_filter(sigma_t, size=3, mode="nearest")
+def _dilated_blocks(sigma_t: np.ndarray, block: int, dilate, reduce) -> np.ndarray:
+    a = dilate(sigma_t, size=3, mode="nearest")
     pad = [(0, (-n) % block) for n in a.shape]
     a = np.pad(a, pad, mode="edge")
     z, y, x = (n // block for n in a.shape)
-    return a.reshape(z, block, y, block, x, block).max(axis=(1, 3, 5))
+    return reduce(a.reshape(z, block, y, block, x, block), axis=(1, 3, 5))
+
+
+def block_max(sigma_t: np.ndarray, block: int) -> np.ndarray:
+    """Max of sigma_t (z, y, x) over blocks of block^3 voxels, dilated by one voxel first: the trilinear
+    lookups of a block reach half a voxel beyond it."""
+    return _dilated_blocks(sigma_t, block, ndimage.maximum_filter, np.max)
+
+
+def block_min(sigma_t: np.ndarray, block: int) -> np.ndarray:
+    """Min of sigma_t over the same dilated blocks as :func:`block_max`."""
+    return _dilated_blocks(sigma_t, block, ndimage.minimum_filter, np.min)
 
 
 class Occupancy:

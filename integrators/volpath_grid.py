@@ -42,16 +42,10 @@ def block_bounds(sigma_t: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarra
     A point of voxel cell i is interpolated from voxels i-1..i+1 (cell-centred samples, clamped at the
     edges), so each bound is taken over the block's voxels dilated by one voxel.
     """
-    from scipy.ndimage import maximum_filter, minimum_filter
+    from .occupancy import block_max, block_min
 
-    hi = maximum_filter(sigma_t, size=3, mode="nearest")
-    lo = minimum_filter(sigma_t, size=3, mode="nearest")
-    nb = [-(-n // block) for n in sigma_t.shape]
-    pad = [(0, b * block - n) for b, n in zip(nb, sigma_t.shape)]
-    hi = np.pad(hi, pad, mode="edge").reshape(nb[0], block, nb[1], block, nb[2], block)
-    lo = np.pad(lo, pad, mode="edge").reshape(nb[0], block, nb[1], block, nb[2], block)
-    hi = hi.max(axis=(1, 3, 5)).astype(np.float64) * (1 + _SLACK)
-    lo = lo.min(axis=(1, 3, 5)).astype(np.float64) * (1 - _SLACK)
+    hi = block_max(sigma_t, block).astype(np.float64) * (1 + _SLACK)
+    lo = block_min(sigma_t, block).astype(np.float64) * (1 - _SLACK)
     return hi.astype(np.float32), np.minimum(lo, hi).astype(np.float32)
 
 
