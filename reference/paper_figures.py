@@ -105,17 +105,11 @@ def _equal_time_volpath(cfg, scene, budget_s, ref):
     from ..scene import integrator_dict
     from .metrics import all_metrics
 
-    integ = mi.load_dict(integrator_dict(cfg, "volpath"))
-    one = _timed(scene, integ, 1, seed=EQUAL_TIME_SEED, compile_time=True)
-    per_spp = one.seconds - (one.compile_seconds or 0.0)
-    spp = int(budget_s // per_spp) if per_spp > 0 else 1
-    if spp < 1:
-        img, secs, spp = one.image, per_spp, 1
-    else:
-        t = _timed(scene, integ, spp, seed=EQUAL_TIME_SEED)
-        img, secs = t.image, t.seconds
-    m = all_metrics(img, ref.mean, ref.stderr)
-    return {"spp": spp, "seconds": secs, "over_budget": secs > budget_s, "rel_rmse": m["rel_rmse_corrected"]}
+    from ..render import render_for_time
+
+    t, spp = render_for_time(scene, mi.load_dict(integrator_dict(cfg, "volpath")), budget_s, seed=EQUAL_TIME_SEED)
+    m = all_metrics(t.image, ref.mean, ref.stderr)
+    return {"spp": spp, "seconds": t.seconds, "over_budget": t.seconds > budget_s, "rel_rmse": m["rel_rmse_corrected"]}
 
 
 def _equal_time_cone_mc(cfg, scene, budget_s, ref, row):

@@ -401,19 +401,17 @@ def cmd_main(args) -> int:
 
 
 def _volpath_equal_time(cfg, res, seconds: float):
-    """volpath (max_depth 2, the config's hide_emitters) with as many spp as fit in ``seconds`` (its time per
-    spp measured warm, after a compiling 1-spp render): (image, spp, render seconds)."""
+    """volpath (max_depth 2, the config's hide_emitters) with as many spp as fit in ``seconds``
+    (:func:`~volcone.render.render_for_time`): (image, spp, render seconds)."""
     import mitsuba as mi
 
     from .reference.groundtruth import integrator_dict
-    from .render import render_timed
+    from .render import render_for_time
     from .scene import load_scene
 
     scene = load_scene(cfg, spp=1, resolution=res, integrator=None, sampler="independent")
     integ = mi.load_dict(integrator_dict(bool(cfg.lighting["hide_emitters"]), "volpath"))
-    render_timed(scene, integ, 1, seed=1)  # compilation
-    spp = max(1, int(seconds / render_timed(scene, integ, 1, seed=2).seconds))
-    t = render_timed(scene, integ, spp, seed=3)
+    t, spp = render_for_time(scene, integ, seconds, seed=1)
     return t.image, spp, t.seconds
 
 

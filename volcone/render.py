@@ -11,7 +11,7 @@ import numpy as np
 
 from .config import Config
 
-__all__ = ["Timed", "render_timed", "render_config"]
+__all__ = ["Timed", "render_timed", "render_for_time", "render_config"]
 
 
 @dataclass
@@ -56,6 +56,18 @@ def render_timed(scene, integrator=None, spp: int = 0, seed: int = 0, sensor: in
         compile_s = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in hist
                         if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit", True)) / 1000.0
     return Timed(np.array(img, dtype=np.float32)[..., :3], seconds, compile_s, cpu)
+
+
+def render_for_time(scene, integrator, budget_s: float, seed: int = 0) -> tuple[Timed, int]:
+    """(Timed, spp): ``integrator`` with as many spp as fit in ``budget_s``, its time per spp from a 1-spp
+    render less that render's compilation; that render is the result when even 1 spp exceeds the budget
+    (the caller compares ``seconds`` with the budget)."""
+    one = render_timed(scene, integrator, 1, seed=seed, compile_time=True)
+    per_spp = one.seconds - (one.compile_seconds or 0.0)
+    spp = int(budget_s // per_spp) if per_spp > 0 else 1
+    if spp < 1:
+        return Timed(one.image, per_spp, None, one.cpu_seconds), 1
+    return render_timed(scene, integrator, spp, seed=seed), spp
 
 
 def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, resolution=None,
