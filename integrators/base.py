@@ -92,6 +92,17 @@ class VolconeIntegrator(mi.SamplingIntegrator):
             return default
         return self._cache[kind][1]
 
+    def export(self, kind: str):
+        """The cache slot of ``kind`` (its content key and value), or None, for :meth:`adopt` by another
+        integrator of the same scene (e.g. a pyramid shared between presets in a test or a benchmark)."""
+        return self._cache.get(kind)
+
+    def adopt(self, kind: str, slot) -> None:
+        """Take over a slot from :meth:`export`: :meth:`cached` uses it only if its key is the one this
+        integrator would build, and rebuilds otherwise."""
+        if slot is not None:
+            self._cache[kind] = slot
+
     def forget(self, kind: str) -> None:
         """Drop the cached value of ``kind``: the next render rebuilds it (e.g. a per-view cache in a benchmark)."""
         self._cache.pop(kind, None)

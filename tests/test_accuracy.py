@@ -114,10 +114,10 @@ def render(name, preset, seed=0) -> np.ndarray:
     for other in [k for k in _pyramids if k[0] != name]:
         del _pyramids[other]
     if slot in _pyramids:  # the integrator's cache slot (key, value): a changed key rebuilds it
-        integ._cache["pyramid"] = _pyramids[slot]
+        integ.adopt("pyramid", _pyramids[slot])
     img = np.array(mi.render(_scene(name), integrator=integ, spp=spp(name, preset), seed=seed),
                    np.float64)[..., :3]
-    _pyramids[slot] = integ._cache["pyramid"]
+    _pyramids[slot] = integ.export("pyramid")
     img.flags.writeable = False
     return img
 

@@ -67,6 +67,24 @@ def test_precomputation_reused_until_its_inputs_change():
     assert not np.allclose(a, b)
 
 
+def test_an_adopted_pyramid_is_used_only_where_its_key_matches():
+    """export/adopt hand a pyramid to another integrator of the same scene: not rebuilt there, the same
+    image; an integrator with another pyramid mode rebuilds its own."""
+    import mitsuba as mi
+
+    scene = config_scene(_small("engine"))
+    first = mi.load_dict(GC)
+    a = render_with(first, scene)
+    second = mi.load_dict(GC)
+    second.adopt("pyramid", first.export("pyramid"))
+    np.testing.assert_array_equal(render_with(second, scene), a)
+    assert "pyramid" not in second.builds
+    other = mi.load_dict({**GC, "pyramid_mode": "extinction"})
+    other.adopt("pyramid", first.export("pyramid"))
+    render_with(other, scene)
+    assert other.builds["pyramid"] == 1
+
+
 @pytest.mark.slow
 def test_object_space_cache_approaches_image_space():
     # the camera close enough that the tree fills the 24x24 pixels (at the config's distance 3.2 the cache
