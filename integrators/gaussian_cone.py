@@ -244,15 +244,32 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return render_stratified(self, scene, s, seed, spp, develop, evaluate)
         return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
 
-    def subset_first(self, sampler, active, q: int):
+    def subset_first(self, sampler, active, q: int, strata=None, dim: int = 1):
         """The first cone of a subset of stride ``q`` (uniform in [0, q), drawn from the sampler: a dimension
-        of its own, which ``multijitter`` stratifies), or None (q = 1) to trace every cone."""
+        of its own, which ``multijitter`` stratifies, and :class:`~.render_loop.PixelStrata` ``strata``
+        under ``independent``), or None (q = 1) to trace every cone."""
         if q == 1:
             return None
-        return dr.minimum(mi.UInt32(sampler.next_1d(active) * opaque(q)), dr.opaque(mi.UInt32, q - 1))
+        u = sampler.next_1d(active)
+        if strata is not None:
+            u = strata.uniform_1d(u, dim)
+        return dr.minimum(mi.UInt32(u * opaque(q)), dr.opaque(mi.UInt32, q - 1))
 
-    def sample(self, scene, sampler, ray, medium=None, active=True):
+    @staticmethod
+    def sample_2d(sampler, active, strata=None, dim: int = 3):
+        """``sampler.next_2d``, each coordinate stratified over the pixel's samples by ``strata`` (dimensions
+        ``dim`` and ``dim + 1``: a Latin hypercube) where given."""
+        u = sampler.next_2d(active)
+        if strata is None:
+            return u
+        return mi.Point2f(strata.uniform_1d(u.x, dim), strata.uniform_1d(u.y, dim + 1))
+
+    def sample(self, scene, sampler, ray, medium=None, active=True, strata=None):
+        """Mitsuba's ``sample``; ``strata`` (:class:`~.render_loop.PixelStrata`, from :meth:`render` under the
+        ``independent`` sampler, with ``stratify``) stratifies the integrator's own dimensions over each
+        pixel's samples: the subsets of ambient cones, the cones' and the sky's 2D samples."""
         o = self.options
+        strata = strata if o.stratify else None
         b = prepare(self, scene)
         surf = surface_setup(self, scene, b)  # None without surfaces: the volume-only kernel is unchanged
         ray = mi.Ray3f(ray)
@@ -266,8 +283,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
             # the points of one pixel sample
             n = dr.width(ray.d.x)
             xi = stratified_1d(sampler, active, n) if o.stratify else sampler.next_1d(active)
-            u0 = sampler.next_2d(active) if o.cone_sampling else None
-            first = self.subset_first(sampler, active, o.sphere_stride)
+            u0 = self.sample_2d(sampler, active, strata, 3) if o.cone_sampling else None
+            first = self.subset_first(sampler, active, o.sphere_stride, strata, 1)
 
             def lit_at(p, wi, lit, k):
                 u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
@@ -287,8 +304,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
                                shade_at="expected" if math.isfinite(o.max_step_depth) else "centre", occ=b.occ)
         if surf is not None:  # the surface's direct lighting, seen through the medium in front of it
             hit = si.is_valid()
-            u_sky, u_cone = sampler.next_2d(hit), sampler.next_2d(hit) if o.cone_sampling else None
-            first = self.subset_first(sampler, hit, o.sky_stride)
+            u_sky = self.sample_2d(sampler, hit, strata, 5)
+            u_cone = self.sample_2d(sampler, hit, strata, 7) if o.cone_sampling else None
+            first = self.subset_first(sampler, hit, o.sky_stride, strata, 2)
             L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone,
                                                            None if first is None else (first, o.sky_stride))
         if b.lighting.env is not None and not o.hide_emitters:

@@ -9,11 +9,14 @@ the pixel and the seed. Every position is uniform in its pixel, so the estimate 
 samples fall into distinct cells; and the per-pixel permutation keeps the cells independent of the sample
 index s, which the integrator's own stratification (:func:`~.march.stratified_1d`) uses: without it the two
 would pair the same strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
-Mitsuba's loop (film preparation, sensor rays, alpha, the film's filter).
+Mitsuba's loop (film preparation, sensor rays, alpha, the film's filter). The integrator's ``sample`` gets
+the lanes' :class:`PixelStrata` (``strata=``) to stratify its own dimensions over a pixel's samples the same
+way, each with a permutation of its own.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
@@ -35,16 +38,39 @@ def units_mod(M: int) -> list[int]:
     return [a for a in units if a not in (1, M - 1)] or units
 
 
+def permuted(pixel: mi.UInt32, s: mi.UInt32, n: int, seed: int, dim: int) -> mi.UInt32:
+    """(a s + b) mod n: a permutation of [0, n) per pixel, a a unit mod n (:func:`units_mod`) and b uniform
+    in [0, n), both hashed from the pixel, the seed and ``dim`` (one independent permutation per dimension)."""
+    units = units_mod(n)
+    key = (2654435761 * int(seed) + 40503 * int(dim) + 1) & 0xFFFFFFFF
+    h = mi.sample_tea_32(pixel, dr.opaque(mi.UInt32, key))
+    n_u = dr.opaque(mi.UInt32, n)
+    a = dr.gather(mi.UInt32, mi.UInt32(units), h[0] % dr.opaque(mi.UInt32, len(units)))
+    return (a * s + h[1] % n_u) % n_u
+
+
+@dataclass
+class PixelStrata:
+    """Each lane's pixel and sample index ``s`` (of ``spp``) in :func:`render_stratified`'s wavefront."""
+
+    pixel: mi.UInt32
+    s: mi.UInt32
+    spp: int
+    seed: int
+
+    def uniform_1d(self, u: mi.Float, dim: int) -> mi.Float:
+        """(pi(s) + u) / spp, pi the pixel's permutation of dimension ``dim`` (>= 1; 0 is the positions'):
+        uniform for ``u`` uniform, stratified over the pixel's samples, independent of the other dimensions'
+        strata."""
+        k = permuted(self.pixel, self.s, self.spp, self.seed, dim)
+        return dr.minimum((mi.Float(k) + u) * dr.opaque(mi.Float, 1.0 / self.spp), 0.99999994)
+
+
 def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.Point2f) -> mi.Vector2f:
     """Position in its pixel, in [0, 1)^2, of sample ``s`` of ``spp`` (``u`` uniform in [0, 1)^2): the
-    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid`, a and b hashed per pixel and seed."""
+    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid` (:func:`permuted`, dimension 0)."""
     m, n = strata_grid(spp)
-    M = m * n
-    units = units_mod(M)
-    h = mi.sample_tea_32(pixel, dr.opaque(mi.UInt32, (2654435761 * int(seed) + 1) & 0xFFFFFFFF))
-    M_u = dr.opaque(mi.UInt32, M)
-    a = dr.gather(mi.UInt32, mi.UInt32(units), h[0] % dr.opaque(mi.UInt32, len(units)))
-    cell = (a * s + h[1] % M_u) % M_u
+    cell = permuted(pixel, s, m * n, seed, 0)
     m_u = dr.opaque(mi.UInt32, m)
     row = cell // m_u
     col = cell - row * m_u
@@ -98,7 +124,8 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
     ray.scale_differential(dr.rsqrt(mi.Float(spp)))
 
-    L, valid, aovs = integrator.sample(scene, sampler, ray, None, mi.Bool(True))
+    L, valid, aovs = integrator.sample(scene, sampler, ray, None, mi.Bool(True),
+                                       strata=PixelStrata(pixel, s, spp, int(seed)))
     block = film.create_block()
     block.set_coalesce(block.coalesce() and spp >= 4)
     value = L * weight
@@ -120,4 +147,5 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     return image
 
 
-__all__ = ["MAX_WAVEFRONT", "jittered_offsets", "render_stratified", "strata_grid", "units_mod"]
+__all__ = ["MAX_WAVEFRONT", "PixelStrata", "jittered_offsets", "permuted", "render_stratified", "strata_grid",
+           "units_mod"]

@@ -187,15 +187,22 @@ def test_a_subset_of_the_sphere_of_cones_is_unbiased():
 @pytest.mark.slow
 def test_stratified_quantiles_under_the_independent_sampler():
     """Under Mitsuba's independent sampler the pixel positions are jittered over distinct cells of the pixel
-    (tests/test_render_loop.py) and the quantile offset is stratified over each pixel's samples by their
-    index: the same mean as without (unbiased; measured 0.01 % apart), less noise (measured 0.36x here; 0.61x
-    with the quantiles alone); under multijitter, which stratifies both itself, the option changes nothing."""
+    (tests/test_render_loop.py), the quantile offset is stratified over each pixel's samples by their index
+    and the integrator's other dimensions (the cones' and the sky's samples, the subsets of the sphere of
+    cones) by permutations of it per pixel: the same mean as without (unbiased; measured 0.04 % apart, and
+    0.05 % on a scene with both lobes, whose means over 4 seeds have 0.4 % noise), less noise (measured 0.35x
+    here; 0.61x with the quantiles alone); under multijitter, which stratifies itself, nothing changes."""
     scene = config_scene("vis_male_moderate", res=32, volume={"downsample": 4}, camera={"sampler": "independent"})
     on = [render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True) for s in (1, 2)]
     off = [render_with("gaussian_cone", scene, spp=16, seed=s, stratify=False, hide_emitters=True) for s in (1, 2)]
     assert abs(np.mean(on) / np.mean(off) - 1) < 0.01, (np.mean(on), np.mean(off))
     noise = lambda a, b: np.sqrt(np.mean((a - b) ** 2))  # noqa: E731
     assert noise(*on) < 0.6 * noise(*off)
+    both = config_scene("bonsai_moderate", res=32, volume={"downsample": 4}, camera={"sampler": "independent"})
+    on = [render_with("gaussian_cone", both, spp=16, seed=s, hide_emitters=True) for s in range(4)]
+    off = [render_with("gaussian_cone", both, spp=16, seed=s, stratify=False, hide_emitters=True) for s in range(4)]
+    assert abs(np.mean(on) / np.mean(off) - 1) < 0.015, (np.mean(on), np.mean(off))
+    assert noise(*on[:2]) < 0.6 * noise(*off[:2])
     mj = config_scene("bonsai", volume={"downsample": 8})
     np.testing.assert_array_equal(render_with("gaussian_cone", mj, spp=8, seed=3),
                                   render_with("gaussian_cone", mj, spp=8, seed=3, stratify=False))
