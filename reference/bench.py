@@ -128,7 +128,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
            "ref_spp": ref.meta["spp"], "ref_estimator": ref.meta.get("estimator"),
            "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "ref_downsampled": bool(ref.meta.get("downsampled_from")),
            "max_optical_depth": _max_optical_depth(sigma_t, world), "grid_bytes": sigma_t.nbytes + albedo.nbytes,
-           "variants": [], "unbiased": {}}
+           "variants": [], "unbiased": {}, "refused": []}
 
     def errors(img):
         return (relative_noise_corrected_rmse_on(img, ref.mean, ref.stderr, mask),
@@ -168,12 +168,20 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
     integs = {}
     for label, params, spp, sampler in _plan(list(spp_list), ablations):
         key = json.dumps(params, sort_keys=True)
-        first = None
-        if key not in integs:
-            _fresh_kernels()
-            integs[key] = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
-        integ, scene = integs[key], scene_for(sampler)
-        first = _timed(scene, integ, spp, compile_time=True)
+        try:
+            if key not in integs:
+                _fresh_kernels()
+                integs[key] = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
+            integ, scene = integs[key], scene_for(sampler)
+            first = _timed(scene, integ, spp, compile_time=True)
+        except Exception as e:  # an ablation this scene refuses (e.g. light_cache with surfaces): listed, skipped
+            reason = _refusal(e)
+            if label == DEFAULT_LABEL or reason is None:
+                raise
+            out["refused"].append({"label": label, "params": params, "reason": reason})
+            if progress:
+                print(f"  {name} {label}: refused: {reason}", flush=True)
+            continue
         warm = _warm(scene, integ, spp, moving_camera=bool(params.get("light_cache")))
         e_obj, e_img = errors(warm.image)
         row = {"label": label, "params": params, "spp": spp, "sampler": sampler or cfg.camera["sampler"],
@@ -194,6 +202,26 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
     out["best"] = _best(out)
     out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return out
+
+
+def _refusal(exc) -> str | None:
+    """The message of the integrator's refusal (an UnsupportedSceneError or a ValueError) in the cause chain
+    of ``exc`` (``mi.render`` wraps it; ``mi.load_dict`` quotes it), or None if ``exc`` is something else."""
+    from ..integrators.scene_lighting import UnsupportedSceneError
+
+    import re
+
+    seen = []
+    while exc is not None and exc not in seen:
+        if isinstance(exc, (UnsupportedSceneError, ValueError)):
+            return str(exc)
+        # mi.load_dict re-raises a plugin's error as a RuntimeError carrying its traceback as text
+        m = re.search(r"(?:UnsupportedSceneError|ValueError): (.+)", str(exc))
+        if m:
+            return m.group(1).strip()
+        seen.append(exc)
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def _max_optical_depth(sigma_t, world):
@@ -285,6 +313,9 @@ def format_summary(rows, settings) -> str:
                          f"{v['us_per_sample']:.2f} | {v['cost_over_ea']:.2f} | " +
                          " | ".join(_x(v.get(f"speedup_{e}"), "{:.1f}") for e in ests) +
                          f" | {v['precompute_bytes'] / 2**20:.1f} |")
+    refused = [(r["config"], x) for r in rows for x in r.get("refused", [])]
+    if refused:
+        lines += [""] + [f"Refused by the scene, not measured: {c} {x['label']} ({x['reason']})" for c, x in refused]
     lines += ["", "| config | estimator | spp | error (object) | CPU (s) | wall (s) | us / sample (fit) |",
               "|---|---|---|---|---|---|---|"]
     for r in rows:

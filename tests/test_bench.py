@@ -42,6 +42,24 @@ def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
     bench.run([str(cfg)], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
 
 
+def test_an_ablation_the_scene_refuses_is_listed_not_fatal(tmp_path, monkeypatch):
+    """An ablation the integrator refuses (here a bad light_cache; on a config with surfaces light_cache
+    itself) is recorded with its reason and left out; the others are measured."""
+    from test_bad_input import SMALL_TOML
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4)})
+    monkeypatch.setattr(bench, "ABLATIONS", [("bad cache", {"light_cache": 1}, None), ("split 7", {"split": 7}, None)])
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    rows, md = bench.run([str(cfg)], res=8, spp_list=(2,), ref_noise=0.2, ablations=True, out=tmp_path / "out",
+                         progress=False)
+    (r,) = rows
+    assert [x["label"] for x in r["refused"]] == ["bad cache"] and "light_cache=1" in r["refused"][0]["reason"]
+    assert "split 7" in [v["label"] for v in r["variants"]]
+    assert "Refused by the scene, not measured" in md and "bad cache" in md
+
+
 def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
     from test_bad_input import SMALL_TOML
 
