@@ -15,7 +15,7 @@ from .base import VolconeIntegrator
 from .cone_kernels import cone_transmittance
 from .gaussian_options import PRESETS, read_options
 from .gaussian_setup import GaussianConeSetup, prepare
-from .march import box_span, march_quantiles, march_steps, stratified_1d
+from .march import box_span, march_quantiles, march_steps
 from .medium import R2, opaque
 from .render_loop import render_stratified
 from .scene_lighting import UnsupportedSceneError
@@ -267,7 +267,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True, strata=None):
         """Mitsuba's ``sample``; ``strata`` (:class:`~.render_loop.PixelStrata`, from :meth:`render` under the
         ``independent`` sampler, with ``stratify``) stratifies the integrator's own dimensions over each
-        pixel's samples: the subsets of ambient cones, the cones' and the sky's 2D samples."""
+        pixel's samples: the quantile offset, the subsets of ambient cones, the cones' and the sky's 2D
+        samples."""
         o = self.options
         strata = strata if o.stratify else None
         b = prepare(self, scene)
@@ -281,8 +282,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if o.shading == "sampled":
             # one stratification offset per pixel sample; the cones' 2D sample follows the R2 sequence over
             # the points of one pixel sample
-            n = dr.width(ray.d.x)
-            xi = stratified_1d(sampler, active, n) if o.stratify else sampler.next_1d(active)
+            xi = sampler.next_1d(active)
+            if strata is not None:
+                xi = strata.by_index(xi)
             u0 = self.sample_2d(sampler, active, strata, 3) if o.cone_sampling else None
             first = self.subset_first(sampler, active, o.sphere_stride, strata, 1)
 

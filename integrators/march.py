@@ -255,31 +255,6 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     return t, tau, x_t, done
 
 
-def _sample_index(sampler, width: int):
-    """(index of each lane's sample within its pixel, spp), or None where the integrator should not
-    stratify: the scene's sampler already does (anything but ``independent``), or the wavefront is not
-    whole pixels of spp samples. Mitsuba's ``render`` lays a pass out pixel by pixel, spp samples each, so
-    the index is the lane mod spp; under any other layout the strata would be assigned differently, which
-    keeps the estimate unbiased and only loses the stratification."""
-    spp = sampler.sample_count()
-    if sampler.class_name() != "IndependentSampler" or spp < 2 or width % spp:
-        return None
-    return dr.arange(mi.UInt32, width) % dr.opaque(mi.UInt32, spp), spp
-
-
-def stratified_1d(sampler, active, width: int):
-    """One uniform number per pixel sample, stratified over the pixel's samples whatever the sampler: the
-    scene's own where it stratifies (``multijitter``, ``stratified``, ...), and under Mitsuba's
-    ``independent`` (s + u) / spp, s the sample's index within its pixel (:func:`_sample_index`):
-    stratified sampling, unbiased."""
-    u = sampler.next_1d(active)
-    si = _sample_index(sampler, width)
-    if si is None:
-        return u
-    s, spp = si
-    return (mi.Float(s) + u) * opaque(1.0 / spp)
-
-
 #: Checkpoints of the march to T_tot (at each eighth of the span) from which the march to each shading
 #: point resumes.
 QUANTILE_CHECKPOINTS = 7
@@ -330,4 +305,4 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
 
 
 __all__ = ["SHADE_AT", "leap", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
-           "optical_depth", "march_quantiles", "stratified_1d"]
+           "optical_depth", "march_quantiles"]

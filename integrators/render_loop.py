@@ -7,14 +7,15 @@ is that loop with jittered positions: the pixel is cut into an m x n grid of M >
 pixel sits at a uniform point of cell (a s + b) mod M, with a (a unit mod M) and b (uniform) hashed from
 the pixel and the seed. Every position is uniform in its pixel, so the estimate is unbiased; a pixel's
 samples fall into distinct cells; and the per-pixel permutation keeps the cells independent of the sample
-index s, which the integrator's own stratification (:func:`~.march.stratified_1d`) uses: without it the two
-would pair the same strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
+index s, by which the integrator stratifies its quantile offset (:meth:`PixelStrata.by_index`): without it
+the two would pair the same strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
 Mitsuba's loop (film preparation, sensor rays, alpha, the film's filter). The integrator's ``sample`` gets
 the lanes' :class:`PixelStrata` (``strata=``) to stratify its own dimensions over a pixel's samples the same
 way, each with a permutation of its own.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -31,11 +32,12 @@ def strata_grid(spp: int) -> tuple[int, int]:
     return m, max(1, math.ceil(spp / m))
 
 
-def units_mod(M: int) -> list[int]:
+@functools.lru_cache(maxsize=16)  # one spp per render, a permutation per dimension
+def units_mod(M: int) -> tuple[int, ...]:
     """The multipliers a of the cell permutation (a s + b) mod M: the units mod M other than +-1 (a plain
     rotation, which keeps the cells in the order of s), all of them where there are no others."""
     units = [a for a in range(1, M) if math.gcd(a, M) == 1] or [0]
-    return [a for a in units if a not in (1, M - 1)] or units
+    return tuple([a for a in units if a not in (1, M - 1)] or units)
 
 
 def permuted(pixel: mi.UInt32, s: mi.UInt32, n: int, seed: int, dim: int) -> mi.UInt32:
@@ -45,7 +47,7 @@ def permuted(pixel: mi.UInt32, s: mi.UInt32, n: int, seed: int, dim: int) -> mi.
     key = (2654435761 * int(seed) + 40503 * int(dim) + 1) & 0xFFFFFFFF
     h = mi.sample_tea_32(pixel, dr.opaque(mi.UInt32, key))
     n_u = dr.opaque(mi.UInt32, n)
-    a = dr.gather(mi.UInt32, mi.UInt32(units), h[0] % dr.opaque(mi.UInt32, len(units)))
+    a = dr.gather(mi.UInt32, mi.UInt32(list(units)), h[0] % dr.opaque(mi.UInt32, len(units)))
     return (a * s + h[1] % n_u) % n_u
 
 
@@ -57,6 +59,10 @@ class PixelStrata:
     s: mi.UInt32
     spp: int
     seed: int
+
+    def by_index(self, u: mi.Float) -> mi.Float:
+        """(s + u) / spp: uniform for ``u`` uniform, stratified over the pixel's samples by their index."""
+        return (mi.Float(self.s) + u) * dr.opaque(mi.Float, 1.0 / self.spp)
 
     def uniform_1d(self, u: mi.Float, dim: int) -> mi.Float:
         """(pi(s) + u) / spp, pi the pixel's permutation of dimension ``dim`` (>= 1; 0 is the positions'):
