@@ -208,20 +208,16 @@ def _refusal(exc) -> str | None:
     """The message of the integrator's refusal (an UnsupportedSceneError or a ValueError) in the cause chain
     of ``exc`` (``mi.render`` wraps it; ``mi.load_dict`` quotes it), or None if ``exc`` is something else."""
     from ..integrators.scene_lighting import UnsupportedSceneError
+    from ..render import plugin_errors
 
-    import re
-
-    seen = []
+    outer, seen = exc, []
     while exc is not None and exc not in seen:
         if isinstance(exc, (UnsupportedSceneError, ValueError)):
             return str(exc)
-        # mi.load_dict re-raises a plugin's error as a RuntimeError carrying its traceback as text
-        m = re.search(r"(?:UnsupportedSceneError|ValueError): (.+)", str(exc))
-        if m:
-            return m.group(1).strip()
         seen.append(exc)
         exc = exc.__cause__ or exc.__context__
-    return None
+    quoted = [msg for name, msg in plugin_errors(outer) if name in ("UnsupportedSceneError", "ValueError")]
+    return quoted[-1] if quoted else None
 
 
 def _max_optical_depth(sigma_t, world):

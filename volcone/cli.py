@@ -66,15 +66,12 @@ def _mitsuba(what: str, fn, *a, **kw):
     try:
         return fn(*a, **kw)
     except RuntimeError as e:
-        text = []
-        exc = e
-        while exc is not None:
-            text.extend(str(exc).strip().splitlines())
-            exc = exc.__cause__ or exc.__context__
+        from .render import error_lines, plugin_errors
+
         # the innermost Python error a plugin raised (Mitsuba embeds its traceback in the message), else
         # the first line that is not "see above"
-        inner = [m.group(2) for m in (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t.strip()) for t in text) if m]
-        lines = [t.strip() for t in text if t.strip() and "see above" not in t]
+        inner = [msg for _, msg in plugin_errors(e)]
+        lines = [t for t in error_lines(e) if t and "see above" not in t]
         if inner:
             detail = inner[-1]
         elif lines and lines[0].endswith(":") and len(lines) > 1:  # "Found 1 unreferenced property ...:" + name

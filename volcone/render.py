@@ -1,9 +1,11 @@
-"""Rendering with honest timings: one timed render (:func:`render_timed`), and a config's first and warm renders.
+"""Rendering with honest timings: one timed render (:func:`render_timed`), and a config's first and warm renders;
+and the Python errors a plugin raised, out of Mitsuba's wrapping of them (:func:`plugin_errors`).
 
 The volpath ground truth of a config lives one layer up, in :mod:`volcone.reference.harness`.
 """
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 
@@ -11,7 +13,7 @@ import numpy as np
 
 from .config import Config
 
-__all__ = ["Timed", "render_timed", "render_for_time", "render_config"]
+__all__ = ["Timed", "render_timed", "render_for_time", "render_config", "error_lines", "plugin_errors"]
 
 
 @dataclass
@@ -68,6 +70,23 @@ def render_for_time(scene, integrator, budget_s: float, seed: int = 0) -> tuple[
     if spp < 1:
         return Timed(one.image, per_spp, None, one.cpu_seconds), 1
     return render_timed(scene, integrator, spp, seed=seed), spp
+
+
+def error_lines(exc: BaseException) -> list[str]:
+    """The stripped lines of the messages of ``exc`` and of its causes, outermost first."""
+    lines, seen = [], []
+    while exc is not None and exc not in seen:
+        seen.append(exc)
+        lines.extend(t.strip() for t in str(exc).strip().splitlines())
+        exc = exc.__cause__ or exc.__context__
+    return lines
+
+
+def plugin_errors(exc: BaseException) -> list[tuple[str, str]]:
+    """(type name, message) of every ``SomeError: message`` line of :func:`error_lines`, outermost first: the
+    Python errors a plugin raised, which ``mi.load_dict`` quotes in its own message (its traceback as text)."""
+    found = (re.match(r"^(\w+(?:Error|Exception)): (.+)$", t) for t in error_lines(exc))
+    return [(m.group(1), m.group(2)) for m in found if m]
 
 
 def render_config(cfg: Config, integrator: str = "gaussian_cone", spp: int = 4, resolution=None,
