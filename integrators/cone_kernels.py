@@ -152,15 +152,23 @@ def cell_directions(frame, theta, n, u, rotation):
     central disk of weight 1 / (1 + 6 cos a7) and six 60 degree sectors of the ring (cos a7 / (1 + 6 cos
     a7) each), each centred on its sub-cone's azimuth (+ rotation); for 1, the whole cone. Inside a cell
     the direction is uniform in (azimuth, sin^2 of the polar angle), i.e. cosine-weighted; `u` is a 2D
-    uniform sample, shifted for each cell by the R2 sequence."""
+    uniform sample, shifted for each cell by the R2 sequence. The whole cone (n = 1) maps u to the disk of
+    directions by the concentric map, without ``rotation``: turning a full circle by u[0] as well would
+    fold the sample's strata in two (the penumbra noise of a sun's cone: 0.0216 -> 0.0203 relative on
+    engine_cut's floor at 16 spp, scratch)."""
+    if n == 1:
+        d = mi.warp.square_to_uniform_disk_concentric(mi.Point2f(_frac(u[0]), _frac(u[1])))
+        d *= opaque(math.sin(theta))
+        return [frame.to_world(mi.Vector3f(d.x, d.y, dr.safe_sqrt(1 - dr.squared_norm(d))))]
     s2 = math.sin(theta) ** 2
     w0 = 1.0 / (1.0 + 6.0 * math.cos(SPLIT_TILT[7] * theta)) if n == 7 else 0.0
-    cells = {1: [(0.0, 360.0, 0.0, 1.0)], 3: [(a, 120.0, 0.0, 1.0) for a in AZIMUTHS_DEG[3]],
+    cells = {3: [(a, 120.0, 0.0, 1.0) for a in AZIMUTHS_DEG[3]],
              7: [(0.0, 360.0, 0.0, w0)] + [(a, 60.0, w0, 1.0) for a in AZIMUTHS_DEG[7]]}[n]
     out = []
     for c, (az, width, r0, r1) in enumerate(cells):
         u1, u2 = _frac(u[0] + c * R2[0]), _frac(u[1] + c * R2[1])
-        phi = rotation + math.radians(az) + (u1 - 0.5) * math.radians(width)
+        turn = rotation if width < 360.0 else 0.0  # the centre of 7 is a whole circle too
+        phi = turn + math.radians(az) + (u1 - 0.5) * math.radians(width)
         sin_t = dr.sqrt(opaque(s2) * (r0 + (r1 - r0) * u2))
         sp, cp = dr.sincos(phi)
         out.append(frame.to_world(mi.Vector3f(sin_t * cp, sin_t * sp, dr.safe_sqrt(1 - sin_t * sin_t))))
@@ -237,13 +245,18 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         far = near if far_sampled else dirs
         acc, last, prev = run(t.start, t.end, far, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
+    d = axis if sample is None else cell_directions(frame, theta, 1, sample, rotation)[0]
     if t.n_near == 0:
         tau0 = zero
     elif sample is None:
         tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ, pyr.box if outside else None)
     else:
-        tau0 = near_depth(cell_directions(frame, theta, 1, sample, rotation)[0])
-    acc, last, prev = run(t.start, t.s3, [axis], [tau0], [zero], mi.Float(0.0))
+        tau0 = near_depth(d)
+    # a cone that never splits runs its Gaussians along its sampled direction too (``far_sampled``): along
+    # the fixed axis, the far field of a thin cone (r_sigma 16) is a ray that does not average over the
+    # cone, and a sun's penumbra beyond the near field comes out too hard
+    far = d if far_sampled and t.s3 == t.end else axis
+    acc, last, prev = run(t.start, t.s3, [far], [tau0], [zero], mi.Float(0.0))
     if t.s7 > t.s3:  # 1 -> 3: each sub-cone inherits the single cone's state
         acc, last, prev = run(t.s3, t.s7, sub_dirs(3), acc * 3, last * 3, prev)
     if t.end > t.s7:  # -> 7: the centre takes the mean of the three, outer pairs inherit from one each

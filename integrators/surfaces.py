@@ -130,14 +130,14 @@ class SurfaceLighting:
     the cones traced from a surface point, and their direct lighting. See the module docstring."""
 
     def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
-                 sky_half_angle_deg: float, reach_max: float, sampled_sun_axes: bool = False):
+                 sky_half_angle_deg: float, reach_max: float):
         self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
         self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
         box = lighting.box
         c = 0.5 * (np.array(box.min_xyz) + np.array(box.max_xyz))
         self.centre = mi.Point3f(*(opaque(x) for x in c))
         self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
-        self.reach_max, self.sampled_sun_axes = reach_max, sampled_sun_axes
+        self.reach_max = reach_max
 
     # ------------------------------------------------------------ rays
 
@@ -188,14 +188,7 @@ class SurfaceLighting:
             lit = active & (dr.max(f) > 0)
             ha = self.sun_half_angles[i]
             lit &= self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, sample)), lit)
-            if self.sampled_sun_axes and sample is not None:
-                # a single cone's Gaussians along the direction its near field follows (sampled_axes): along
-                # the fixed axis, the far field of a thin cone (r_sigma 8-16) is a ray that does not average
-                # over the sun's disk, and the shadow's penumbra beyond the near field comes out too hard
-                a = in_cone(d, ha, sample)
-                T = self.cone_T(f"surface_sun{i}", si.p, a, self.reach(si.p, a, ha, lit), lit, None)
-            else:
-                T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
+            T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
             L += dr.select(lit, E * f * T, 0.0)
@@ -282,14 +275,13 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
 
         def cone_T(kind, p, axis, max_dist, active, sample):
-            # the apex is outside the box: the near field runs inside it only (Mitsuba's grids clamp their
-            # lookups to the edge voxels, volpath's medium is the cube's interior); no occupancy leaping,
-            # whose blocks are clamped to the box as well
+            # the apex may be outside the box: the near field runs inside it only (Mitsuba's grids clamp
+            # their lookups to the edge voxels, volpath's medium is the cube's interior), where the
+            # occupancy's blocks are the points' own, so that it leaps over empty ones
             return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
-                                      o.split_near_field, None, sample, o.sampled_axes, outside=True)
+                                      o.split_near_field, b.occ, sample, o.sampled_axes, outside=True)
     return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
-                           sky_half_angle_deg=sky_ha, reach_max=reach_max,
-                           sampled_sun_axes=o.sampled_axes and o.shadow_split == 1)
+                           sky_half_angle_deg=sky_ha, reach_max=reach_max)
 
 
 __all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]
