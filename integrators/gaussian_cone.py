@@ -140,9 +140,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - majorant_step
        - |float|
        - With ``shading=sampled``: in a block of the empty-space grid whose extinction majorant m is small,
-         march steps of up to this optical depth (majorant_step / m long, to the block's exit at most)
-         instead of ``step_size`` voxels; 0 disables. 0.1 changes images by at most 0.2 % (mean) on the
-         configs and saves up to a third of the primary march in thin matter. (Default: 0)
+         march steps of up to this optical depth (majorant_step / m long, a whole number of ``step_size``
+         steps, at most 4 of them and to the block's exit) instead of one ``step_size``; 0 disables.
+         At 0.1 the errors against volpath are unchanged (within 0.0003 at 256 spp on five configs) at
+         0.65-0.97x the time. (Default: 0.1)
      * - sphere_cones
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)

@@ -46,7 +46,7 @@ class GaussianConeOptions:
     shading_points: int = 2
     stratify: bool = True
     empty_space_block: int = 8
-    majorant_step: float = 0.0
+    majorant_step: float = 0.1
     # object space, the benchmark floor, the background
     light_cache: int = 0
     emission_absorption: bool = False
@@ -92,7 +92,9 @@ PRESETS = {
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
-    #     error^2 x time on the configs with both lobes, 3-4x with surfaces).
+    #     error^2 x time on the configs with both lobes, 3-4x with surfaces); (6) in thin blocks of the
+    #     majorant grid, primary steps of up to 0.1 optical depth by the majorant, at most 4 steps long
+    #     (majorant_step, march.LONG_STEPS): 0.65-0.97x the time at the same error.
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own

@@ -159,6 +159,13 @@ def read_march_params(obj, p, *, shade_at: str, max_step_depth: float | None = 0
     obj.hide_emitters = p.bool("hide_emitters", False)
 
 
+#: The longest step ``majorant_step`` allows, in steps. Against volpath on engine_moderate at 128x128 and 256 spp
+#: (scratch): the default's error 0.0046, with majorant_step 0.1 uncapped 0.0061 (steps ending on block faces,
+#: many voxels long), capped at 2 / 4 / 8 steps kept on the grid 0.0049 / 0.0050 / 0.0051 at 0.8 / 0.7 / 0.65x
+#: the time.
+LONG_STEPS = 4
+
+
 def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, probe_mid=True, occ=None,
                   tau_star=None, tau0=None, majorant_step=None, checkpoints: int | None = None):
     """March the optical depth from t0 (where it is tau0) toward t1; with tau_star, stop where it is reached.
@@ -169,8 +176,9 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     is shortened so that its optical depth stays below kappa, probed at its start (and, with
     ``probe_mid``, its middle); empty blocks of ``occ`` are leapt over by whole steps. With
     ``majorant_step`` (an optical depth), a step in a block of ``occ`` whose majorant m says that even a
-    step of length majorant_step / m gathers at most that depth runs that long (to the block's exit at
-    most): thin matter is marched by optical depth, not by voxels. The march stops once the depth reaches
+    step of length majorant_step / m gathers at most that depth runs that long, rounded down to whole
+    steps, to the block's exit and :data:`LONG_STEPS` steps at most: thin matter is marched by optical
+    depth, not by voxels. The march stops once the depth reaches
     ``tau_max``.
 
     Returns (t, tau, x, found): the start of the step in which tau_star is reached, the optical depth there,
@@ -210,7 +218,10 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
             s_a = dr.select(empty, 0.0, s_a)
             t = t_leap
             if majorant_step is not None:
-                h_t = dr.select(empty, h, dr.maximum(h, dr.minimum(t_exit - t, maj_step / dr.maximum(m, 1e-30))))
+                # a whole number of steps, at most LONG_STEPS: the march keeps its grid, and a thin block's
+                # structure is still sampled (longer steps: a bias, measured)
+                long_h = dr.minimum(dr.minimum(t_exit - t, maj_step / dr.maximum(m, 1e-30)), LONG_STEPS * h)
+                h_t = dr.select(empty, h, dr.maximum(h, dr.floor(long_h / h) * h))
         seg = dr.maximum(dr.minimum(h_t, t1 - t), 0.0)
         # lookups the majorant makes unnecessary are masked off (exact: the step stays within the block's reach)
         within = None if occ is None else active & (t + seg - t_exit <= occ.reach)

@@ -40,7 +40,7 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("4 points", {"shading_points": 4}, None),
     ("split 7", {"split": 7}, None),
     ("pyramid base 64", {"pyramid_resolution": 64}, None),
-    ("majorant_step 0.1", {"majorant_step": 0.1}, None),
+    ("majorant_step 0 (a step_size everywhere)", {"majorant_step": 0.0}, None),
     ("steps of 1 voxel", {"step_size": 1.0}, None),
     ("object space 128", {"light_cache": 128}, None),
     ("not stratified", {"stratify": False}, "independent"),

@@ -103,6 +103,39 @@ def test_majorant_grid_steps(majorant_step, tol):
     np.testing.assert_allclose(np.exp(-got), np.exp(-fine), atol=tol)
 
 
+def test_long_steps_in_thin_blocks_keep_thin_sheets():
+    """majorant_step's long steps (a whole number of steps, at most LONG_STEPS) through a thin medium with
+    one-voxel sheets in it: the optical depth stays within 10 % per ray (steps of two voxels across a
+    sheet of one) and within 1 % on average."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.march import LONG_STEPS, optical_depth
+    from volcone.integrators.medium import Box, opaque
+    from volcone.integrators.occupancy import Occupancy
+
+    n = 64
+    grid = np.full((n, n, n), 0.5, np.float32)
+    grid[:, :, [9, 23, 40, 51]] = 3.0  # sheets across x (z, y, x order)
+    medium = mi.load_dict({"type": "heterogeneous", "albedo": 0.5,
+                           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None])}})
+    occ = Occupancy(grid, Box((0, 0, 0), (1, 1, 1)), 16)
+    rng = np.random.default_rng(3)
+    m = 512
+    o = rng.uniform(0, 1, (m, 3)) * [0, 1, 1]
+    d = np.stack([np.ones(m), rng.uniform(-0.5, 0.5, m), rng.uniform(-0.5, 0.5, m)], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
+    kw = dict(step=0.5 / n, tau_max=1e4, kappa=opaque(0.5))
+    _, fine, _, _ = optical_depth(medium, ray, dr.maximum(t0, 0.0), t1, mi.Bool(True), **kw)
+    _, got, _, _ = optical_depth(medium, ray, dr.maximum(t0, 0.0), t1, mi.Bool(True), occ=occ,
+                                 majorant_step=0.1, **kw)
+    rel = np.array(got) / np.array(fine) - 1
+    assert LONG_STEPS <= 8
+    assert abs(rel.mean()) < 0.01 and np.abs(rel).max() < 0.1, (rel.mean(), np.abs(rel).max())
+
+
 def test_quantile_marches_resume_from_checkpoints_exactly(monkeypatch):
     """The marches to the shading points resume from the first march's checkpoints: the same steps, so
     the same points and the same image, bitwise, as marching each from the previous point."""
