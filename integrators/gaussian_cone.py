@@ -258,12 +258,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
 
     @staticmethod
     def sample_2d(sampler, active, strata=None, dim: int = 3):
-        """``sampler.next_2d``, each coordinate stratified over the pixel's samples by ``strata`` (dimensions
-        ``dim`` and ``dim + 1``: a Latin hypercube) where given."""
+        """``sampler.next_2d``, stratified in 2D over the pixel's samples by ``strata`` where given (its grid of
+        cells permuted by dimension ``dim``; at 64 spp under ``independent`` on engine_floor 0.0069 against
+        0.0077 for a Latin hypercube of dimensions dim and dim + 1, scratch)."""
         u = sampler.next_2d(active)
         if strata is None:
             return u
-        return mi.Point2f(strata.uniform_1d(u.x, dim), strata.uniform_1d(u.y, dim + 1))
+        return strata.uniform_2d(u, dim)
 
     def sample(self, scene, sampler, ray, medium=None, active=True, strata=None):
         """Mitsuba's ``sample``; ``strata`` (:class:`~.render_loop.PixelStrata`, from :meth:`render` under the

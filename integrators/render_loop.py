@@ -71,12 +71,22 @@ class PixelStrata:
         k = permuted(self.pixel, self.s, self.spp, self.seed, dim)
         return dr.minimum((mi.Float(k) + u) * dr.opaque(mi.Float, 1.0 / self.spp), 0.99999994)
 
+    def uniform_2d(self, u: mi.Point2f, dim: int) -> mi.Point2f:
+        """``u`` moved into cell pi(s) of the pixel's grid of cells (:func:`jittered_offsets`, with the
+        permutation of dimension ``dim``): uniform in [0, 1)^2, a pixel's samples in distinct cells of the
+        square. Stratified in 2D, which the disk of a sun's cone needs (mapped concentrically, a Latin
+        hypercube's two 1D strata leave it clumped: engine_cut's floor, scratch)."""
+        p = jittered_offsets(self.pixel, self.s, self.spp, self.seed, u, dim)
+        return mi.Point2f(dr.minimum(p.x, 0.99999994), dr.minimum(p.y, 0.99999994))
 
-def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.Point2f) -> mi.Vector2f:
+
+def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.Point2f,
+                     dim: int = 0) -> mi.Vector2f:
     """Position in its pixel, in [0, 1)^2, of sample ``s`` of ``spp`` (``u`` uniform in [0, 1)^2): the
-    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid` (:func:`permuted`, dimension 0)."""
+    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid` (:func:`permuted`, dimension ``dim``:
+    0 for the positions)."""
     m, n = strata_grid(spp)
-    cell = permuted(pixel, s, m * n, seed, 0)
+    cell = permuted(pixel, s, m * n, seed, dim)
     m_u = dr.opaque(mi.UInt32, m)
     row = cell // m_u
     col = cell - row * m_u

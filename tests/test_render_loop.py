@@ -35,6 +35,29 @@ def test_jittered_offsets_are_uniform_and_fill_distinct_cells(spp):
     assert spp == 1 or not np.array_equal(np.array(other.x), x) or not np.array_equal(np.array(other.y), y)
 
 
+def test_strata_2d_fill_distinct_cells_independent_of_the_positions():
+    """PixelStrata.uniform_2d: a pixel's samples in distinct cells of the square, in another order than the
+    positions' cells (dimension 0) and than another dimension's."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.render_loop import PixelStrata, jittered_offsets, strata_grid
+
+    pixels, spp = 1024, 16
+    m, n = strata_grid(spp)
+    idx = dr.arange(mi.UInt32, pixels * spp)
+    pixel, s = idx // spp, idx % spp
+    strata, u = PixelStrata(pixel, s, spp, 3), mi.Point2f(0.5)
+
+    def cells(p):
+        return (np.floor(np.array(p.y) * n) * m + np.floor(np.array(p.x) * m)).astype(int).reshape(pixels, spp)
+
+    a, b = cells(strata.uniform_2d(u, 3)), cells(strata.uniform_2d(u, 5))
+    pos = cells(jittered_offsets(pixel, s, spp, 3, u))
+    assert all(len(set(c)) == spp for c in a)
+    assert np.mean(a == pos) < 0.2 and np.mean(a == b) < 0.2  # 1 / 16 expected for independent ones
+
+
 def test_the_python_loop_is_mitsubas_loop():
     """With the positions drawn from the sampler (jitter=False) the Python loop gives Mitsuba's image, bit for
     bit; with jitter it is what ``mi.render`` gives for gaussian_cone under ``independent`` (stratify)."""
