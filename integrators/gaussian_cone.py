@@ -80,6 +80,11 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - Level threshold of the sample table, r_c = r_sigma sigma (METHOD 1.6): a sample's Gaussian width
          sigma is at least r / r_sigma for a (sub-)cone radius r. The paper: 2; 4 keeps every Gaussian's
          2 sigma support inside its cone. (Default: preset's)
+     * - sky_r_sigma
+       - |float|
+       - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis
+         is jittered over it): 8 instead of 16 leaves engine_cut's and engine_floor's errors unchanged at
+         0.8x the time. (Default: preset's)
      * - cone_sampling
        - |bool|
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each

@@ -29,6 +29,7 @@ class GaussianConeOptions:
     pyramid_resolution: int = 0
     amplitude: str = "unit"
     r_sigma: float = 16.0
+    sky_r_sigma: float = 8.0
     initial_step: float = 3.0
     analytic_first: bool = False
     # the unfiltered near field at the apex
@@ -61,7 +62,7 @@ PRESETS = {
     # knob. The opacity filtered is that of one voxel: the paper's data have unit voxel spacing and its
     # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
     # (opacity_length="unit" keeps the per-world-unit variant).
-    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, analytic_first=True,
+    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, analytic_first=True,
                      near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False, sampled_axes=False,
                      max_step_depth=math.inf, shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
@@ -69,9 +70,9 @@ PRESETS = {
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
-    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, near_field=2.0, near_min=3.0,
-                        cone_sampling=False, sampled_axes=False, shading="steps", shading_points=1,
-                        sphere_stride=1, sky_stride=1),
+    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, near_field=2.0,
+                        near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
+                        shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
     # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
     # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
@@ -92,14 +93,16 @@ PRESETS = {
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
-    #     error^2 x time on the configs with both lobes, 3-4x with surfaces); (6) in thin blocks of the
+    #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 8 sigma
+    #     (sky_r_sigma: each prefilters its jittered cell); (6) in thin blocks of the
     #     majorant grid, primary steps of up to 0.1 optical depth by the majorant, at most 4 steps long
     #     (majorant_step, march.LONG_STEPS): 0.65-0.97x the time at the same error.
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
-    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, near_field=2.0,
+    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, sky_r_sigma=2.0,
+                        near_field=2.0,
                         near_min=3.0, cone_sampling=False, sampled_axes=False, termination=1e-3, shading_points=1),
 }
 
@@ -120,6 +123,7 @@ _READERS = {
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
     "amplitude": ("choice", dict(allowed=("paper", "unit"))),
     "r_sigma": ("float", dict(lo=0.5, hi=16.0)),
+    "sky_r_sigma": ("float", dict(lo=0.5, hi=16.0)),
     "initial_step": ("float", dict(lo=0.0, hi=1e4)),
     "analytic_first": ("bool", {}),
     "near_field": ("float", dict(lo=0.0, hi=64.0)),
