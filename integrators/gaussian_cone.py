@@ -163,6 +163,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - The same for the 12 sky cones of a surface point: every q-th, weighted q, the first drawn per
          pixel sample. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
          ``improved``: 1)
+     * - sun_samples
+       - |int|
+       - With ``cone_sampling``: directions drawn in each sun's disk per surface point (a lattice shift of
+         one 2D sample), each a ray test and a cone along it. 2 halves the noise of a soft shadow on a
+         surface for a quarter more time on engine_cut (1.1-1.2x lower error^2 x time on engine_cut and
+         engine_floor, scratch). (Default: 2)
      * - env_prefilter
        - |bool|
        - Light each cone with the environment's mean radiance over the cone (an ``envmap`` prefiltered per

@@ -22,6 +22,7 @@ class GaussianConeOptions:
     sphere_cones: int = 8
     sphere_stride: int = 4
     sky_stride: int = 12
+    sun_samples: int = 2
     env_prefilter: bool = True
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
@@ -117,6 +118,7 @@ _READERS = {
     "sphere_cones": ("int", dict(lo=2, hi=64)),
     "sphere_stride": ("int", dict(lo=1, hi=64)),
     "sky_stride": ("int", dict(lo=1, hi=64)),
+    "sun_samples": ("int", dict(lo=1, hi=16)),
     "env_prefilter": ("bool", {}),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),

@@ -116,6 +116,18 @@ def sky_half_angle_deg(n_cones: int) -> float:
     return 0.5 * math.degrees(math.acos(1 - 1 / n_cones))
 
 
+def lattice_shifts(u, n: int) -> list:
+    """n 2D samples from one: u shifted by the points (j / n, {j GOLDEN}) of a lattice, modulo 1 (u itself
+    first). For u uniform each is uniform, and together they cover the square evenly."""
+    if u is None or n == 1:
+        return [u]
+    out = []
+    for j in range(n):
+        a, b = u[0] + j / n, u[1] + (j * GOLDEN) % 1.0
+        out.append(mi.Point2f(a - dr.floor(a), b - dr.floor(b)))
+    return out
+
+
 def in_cone(axis, half_angle_deg, sample):
     """The direction of a cone that a visibility ray follows: with a 2D ``sample``, the one the sampled cone
     marches its near field along (:func:`.cone_kernels.cell_directions`, the pattern turned by
@@ -130,14 +142,14 @@ class SurfaceLighting:
     the cones traced from a surface point, and their direct lighting. See the module docstring."""
 
     def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
-                 sky_half_angle_deg: float, reach_max: float):
+                 sky_half_angle_deg: float, reach_max: float, sun_samples: int = 1):
         self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
         self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
         box = lighting.box
         c = 0.5 * (np.array(box.min_xyz) + np.array(box.max_xyz))
         self.centre = mi.Point3f(*(opaque(x) for x in c))
         self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
-        self.reach_max = reach_max
+        self.reach_max, self.sun_samples = reach_max, sun_samples
 
     # ------------------------------------------------------------ rays
 
@@ -187,8 +199,13 @@ class SurfaceLighting:
             f = bsdf.eval(ctx, si, si.to_local(d), active)  # f cos, 0 below the surface
             lit = active & (dr.max(f) > 0)
             ha = self.sun_half_angles[i]
-            lit &= self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, sample)), lit)
-            T = self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit), lit, sample)
+            n_dirs = 1 if sample is None else self.sun_samples
+            T = mi.Float(0.0)
+            for j, u_j in enumerate(lattice_shifts(sample, n_dirs)):
+                seen = self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, u_j)), lit)
+                T += dr.select(seen, self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit),
+                                                 seen, u_j), 0.0)
+            T *= opaque(1.0 / n_dirs)
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
             L += dr.select(lit, E * f * T, 0.0)
@@ -283,7 +300,7 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
             return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
                                       o.split_near_field, b.occ, sample, o.sampled_axes, outside=True)
     return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
-                           sky_half_angle_deg=sky_ha, reach_max=reach_max)
+                           sky_half_angle_deg=sky_ha, reach_max=reach_max, sun_samples=o.sun_samples)
 
 
 __all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]

@@ -166,6 +166,27 @@ def test_one_sky_cone_per_sample_is_unbiased():
     assert abs(one / every - 1) < 0.01, (one, every)
 
 
+def test_two_sun_directions_per_surface_point_are_unbiased_and_less_noisy():
+    """sun_samples 2 (the default: two directions in the sun's disk per surface point, a lattice shift of
+    one sample) and 1 give the same floor in the core's soft shadow, within 1 % over 4 seeds, and 2 has
+    less pixel noise there."""
+    import mitsuba as mi
+
+    scene = floor_scene(lights=("sun",), sigma=40.0, res=24, sun_half_angle=8.0)
+    floor = ~box_pixels(scene, 0.5)
+
+    def renders(n):
+        return np.stack([np.array(mi.render(scene, integrator=mi.load_dict(
+            {"type": "gaussian_cone", "hide_emitters": True, "sun_samples": n}), spp=16, seed=s))[..., 0]
+            for s in range(4)])
+
+    one, two = renders(1), renders(2)
+    penumbra = floor & (one.mean(0) > 0.05 * one.mean(0).max()) & (one.std(0) > 0)
+    assert penumbra.sum() > 20
+    assert abs(two.mean(0)[penumbra].mean() / one.mean(0)[penumbra].mean() - 1) < 0.01
+    assert two.var(0)[penumbra].mean() < 0.8 * one.var(0)[penumbra].mean()
+
+
 # ---------------------------------------------------------------- volpath (max_depth 2)
 
 
