@@ -51,3 +51,32 @@ def test_near_field_depth_is_accurate_at_coarse_steps(axis):
         assert _near_tau(medium, axis, n_near) == pytest.approx(exact, rel=0.025)
     adaptive = _near_tau(medium, axis, 13, kappa=0.5)
     assert adaptive == pytest.approx(exact, rel=0.01)
+
+
+def test_cell_directions_of_a_whole_cone_are_uniform_on_its_disk_and_keep_the_strata():
+    """n = 1: u in [0, 1)^2 maps to the cone's disk of directions (cosine-weighted: uniform in the projected
+    disk of radius sin theta) by the concentric map; ``rotation`` is not applied (a turn by u[0] as well
+    would fold the strata), and the 16 cells of a 4 x 4 grid of u land in 16 disjoint regions of the disk."""
+    import mitsuba as mi
+
+    from volcone.integrators.cone_kernels import cell_directions
+
+    theta = math.radians(20.0)
+    rng = np.random.default_rng(5)
+    u = rng.uniform(0, 1, (2, 40000)).astype(np.float32)
+    frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    d = cell_directions(frame, theta, 1, [mi.Float(u[0]), mi.Float(u[1])], mi.Float(u[0]) * (2 * math.pi))[0]
+    x, y, z = (np.array(c) for c in (d.x, d.y, d.z))
+    r2 = (x * x + y * y) / math.sin(theta) ** 2
+    assert r2.max() <= 1 + 1e-5 and np.allclose(x * x + y * y + z * z, 1, atol=1e-5)
+    # uniform on the disk: r^2 uniform, quadrants equal, within 5 standard errors
+    assert abs(r2.mean() - 0.5) < 5 * np.sqrt(1 / 12 / r2.size)
+    quad = np.bincount((x > 0).astype(int) * 2 + (y > 0), minlength=4) / r2.size
+    assert np.all(np.abs(quad - 0.25) < 5 * np.sqrt(0.25 * 0.75 / r2.size))
+    # the strata of u stay apart: the cells' centroids on the disk are distinct (folded, as with a turn by
+    # u[0], two cells of u would share one region)
+    cell = (np.floor(u[0] * 4) * 4 + np.floor(u[1] * 4)).astype(int)
+    cx = np.array([x[cell == c].mean() for c in range(16)])
+    cy = np.array([y[cell == c].mean() for c in range(16)])
+    gaps = np.hypot(cx[:, None] - cx[None], cy[:, None] - cy[None]) + np.eye(16)
+    assert gaps.min() > 0.1 * math.sin(theta)
