@@ -84,7 +84,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - |float|
        - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis
          is jittered over it): 8 instead of 16 leaves engine_cut's and engine_floor's errors unchanged at
-         0.8x the time. (Default: preset's)
+         0.8-0.9x the time. (Default: preset's)
      * - cone_sampling
        - |bool|
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each
@@ -147,7 +147,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - With ``shading=sampled``: in a block of the empty-space grid whose extinction majorant m is small,
          march steps of up to this optical depth (majorant_step / m long, a whole number of ``step_size``
          steps, at most 4 of them and to the block's exit) instead of one ``step_size``; 0 disables.
-         At 0.1 the errors against volpath are unchanged (within 0.0003 at 256 spp on five configs) at
+         At 0.1 the errors against volpath are unchanged (within 0.0004 at 256 spp on five configs) at
          0.65-0.97x the time. (Default: 0.1)
      * - sphere_cones
        - |int|
@@ -166,8 +166,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - sun_samples
        - |int|
        - With ``cone_sampling``: directions drawn in each sun's disk per surface point (a lattice shift of
-         one 2D sample), each a ray test and a cone along it. 2 halves the noise of a soft shadow on a
-         surface for a quarter more time on engine_cut (1.1-1.2x lower error^2 x time on engine_cut and
+         one 2D sample), each a ray test and a cone along it. 2 halves the variance of a soft shadow on
+         a surface for about a quarter more time on engine_cut (1.1-1.2x lower error^2 x time on engine_cut and
          engine_floor, scratch). (Default: 2)
      * - env_prefilter
        - |bool|

@@ -74,7 +74,7 @@ PRESETS = {
     "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, near_field=2.0,
                         near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
                         shading_points=1, sphere_stride=1, sky_stride=1),
-    # The default. The improved cone with three changes that address METHOD 3.1 / 3.2, and the lighting
+    # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
     # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
     # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
     # points; its cost no longer grows with the steps through matter):
@@ -95,16 +95,17 @@ PRESETS = {
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 8 sigma
-    #     (sky_r_sigma: each prefilters its jittered cell); (6) in thin blocks of the
-    #     majorant grid, primary steps of up to 0.1 optical depth by the majorant, at most 4 steps long
-    #     (majorant_step, march.LONG_STEPS): 0.65-0.97x the time at the same error.
+    #     (sky_r_sigma: each prefilters its jittered cell), two directions in a sun's disk per surface
+    #     point (sun_samples); (6) in thin blocks of the majorant grid, primary steps of up to 0.1
+    #     optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
+    #     0.65-0.97x the time at the same error.
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
     "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, sky_r_sigma=2.0,
-                        near_field=2.0,
-                        near_min=3.0, cone_sampling=False, sampled_axes=False, termination=1e-3, shading_points=1),
+                        near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
+                        termination=1e-3, shading_points=1),
 }
 
 # how each option is read and what it accepts: (Params method, keyword arguments)

@@ -178,8 +178,7 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
     ``majorant_step`` (an optical depth), a step in a block of ``occ`` whose majorant m says that even a
     step of length majorant_step / m gathers at most that depth runs that long, rounded down to whole
     steps, to the block's exit and :data:`LONG_STEPS` steps at most: thin matter is marched by optical
-    depth, not by voxels. The march stops once the depth reaches
-    ``tau_max``.
+    depth, not by voxels. The march stops once the depth reaches ``tau_max``.
 
     Returns (t, tau, x, found): the start of the step in which tau_star is reached, the optical depth there,
     the point inside the step where it is reached (the extinction taken as the parabola through the step's

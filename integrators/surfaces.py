@@ -129,12 +129,12 @@ def lattice_shifts(u, n: int) -> list:
 
 
 def in_cone(axis, half_angle_deg, sample):
-    """The direction of a cone that a visibility ray follows: with a 2D ``sample``, the one the sampled cone
-    marches its near field along (:func:`.cone_kernels.cell_directions`, the pattern turned by
-    2 pi sample[0]), else the axis."""
+    """The direction of a cone that a visibility ray follows: with a 2D ``sample``, the one a cone that
+    never splits marches along (:func:`.cone_kernels.cell_directions` with n = 1: the concentric map of
+    the sample to the cone's disk), else the axis."""
     if sample is None or not half_angle_deg:
         return axis
-    return cell_directions(mi.Frame3f(axis), math.radians(half_angle_deg), 1, sample, sample[0] * (2 * math.pi))[0]
+    return cell_directions(mi.Frame3f(axis), math.radians(half_angle_deg), 1, sample, None)[0]
 
 
 class SurfaceLighting:
