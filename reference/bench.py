@@ -208,15 +208,12 @@ def _refusal(exc) -> str | None:
     """The message of the integrator's refusal (an UnsupportedSceneError or a ValueError) in the cause chain
     of ``exc`` (``mi.render`` wraps it; ``mi.load_dict`` quotes it), or None if ``exc`` is something else."""
     from ..integrators.scene_lighting import UnsupportedSceneError
-    from ..render import plugin_errors
+    from ..render import cause_chain, plugin_errors
 
-    outer, seen = exc, []
-    while exc is not None and exc not in seen:
-        if isinstance(exc, (UnsupportedSceneError, ValueError)):
-            return str(exc)
-        seen.append(exc)
-        exc = exc.__cause__ or exc.__context__
-    quoted = [msg for name, msg in plugin_errors(outer) if name in ("UnsupportedSceneError", "ValueError")]
+    for e in cause_chain(exc):
+        if isinstance(e, (UnsupportedSceneError, ValueError)):
+            return str(e)
+    quoted = [msg for name, msg in plugin_errors(exc) if name in ("UnsupportedSceneError", "ValueError")]
     return quoted[-1] if quoted else None
 
 

@@ -72,14 +72,18 @@ def render_for_time(scene, integrator, budget_s: float, seed: int = 0) -> tuple[
     return render_timed(scene, integrator, spp, seed=seed), spp
 
 
-def error_lines(exc: BaseException) -> list[str]:
-    """The stripped lines of the messages of ``exc`` and of its causes, outermost first."""
-    lines, seen = [], []
+def cause_chain(exc: BaseException | None):
+    """``exc`` and its causes (``__cause__``, else ``__context__``), outermost first, each once."""
+    seen = []
     while exc is not None and exc not in seen:
         seen.append(exc)
-        lines.extend(t.strip() for t in str(exc).strip().splitlines())
+        yield exc
         exc = exc.__cause__ or exc.__context__
-    return lines
+
+
+def error_lines(exc: BaseException) -> list[str]:
+    """The stripped lines of the messages of ``exc`` and of its causes, outermost first."""
+    return [t.strip() for e in cause_chain(exc) for t in str(e).strip().splitlines()]
 
 
 def plugin_errors(exc: BaseException) -> list[tuple[str, str]]:
