@@ -45,7 +45,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_kernels import DeviceTables, cell_directions, cone_transmittance
+from .cone_kernels import DeviceTables, _frac, cell_directions, cone_transmittance
 from .env_filter import needs_prefilter
 from .keys import content_key, plugin_key
 from .medium import opaque
@@ -121,11 +121,7 @@ def lattice_shifts(u, n: int) -> list:
     first). For u uniform each is uniform, and together they cover the square evenly."""
     if u is None or n == 1:
         return [u]
-    out = []
-    for j in range(n):
-        a, b = u[0] + j / n, u[1] + (j * GOLDEN) % 1.0
-        out.append(mi.Point2f(a - dr.floor(a), b - dr.floor(b)))
-    return out
+    return [mi.Point2f(_frac(u[0] + j / n), _frac(u[1] + (j * GOLDEN) % 1.0)) for j in range(n)]
 
 
 def in_cone(axis, half_angle_deg, sample):
@@ -200,11 +196,11 @@ class SurfaceLighting:
             lit = active & (dr.max(f) > 0)
             ha = self.sun_half_angles[i]
             n_dirs = 1 if sample is None else self.sun_samples
+            reach = self.reach(si.p, d, ha, lit)
             T = mi.Float(0.0)
-            for j, u_j in enumerate(lattice_shifts(sample, n_dirs)):
+            for u_j in lattice_shifts(sample, n_dirs):
                 seen = self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, u_j)), lit)
-                T += dr.select(seen, self.cone_T(f"surface_sun{i}", si.p, d, self.reach(si.p, d, ha, lit),
-                                                 seen, u_j), 0.0)
+                T += dr.select(seen, self.cone_T(f"surface_sun{i}", si.p, d, reach, seen, u_j), 0.0)
             T *= opaque(1.0 / n_dirs)
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))

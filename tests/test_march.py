@@ -61,24 +61,42 @@ def test_quantile_shading_is_the_single_scattering_integral():
         assert np.array(L)[0, 0] == pytest.approx(0.5 * (1 - math.exp(-sigma * length)), rel=1e-5)
 
 
-def _blob_medium(n=24):
-    """A heterogeneous medium on the unit cube: a dense ball in empty space, and its grid (z, y, x)."""
+def _grid_medium(grid):
+    """A heterogeneous medium on the unit cube with extinction ``grid`` (z, y, x), albedo 0.5."""
     import mitsuba as mi
 
+    return mi.load_dict({"type": "heterogeneous", "albedo": 0.5,
+                         "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None])}})
+
+
+def _blob_medium(n=24):
+    """A heterogeneous medium on the unit cube: a dense ball in empty space, and its grid (z, y, x)."""
     c = (np.arange(n) + 0.5) / n
     z, y, x = np.meshgrid(c, c, c, indexing="ij")
     r = np.sqrt((x - 0.45) ** 2 + (y - 0.55) ** 2 + (z - 0.5) ** 2)
     grid = np.where(r < 0.3, 40.0 * (1.2 - r), 0.0).astype(np.float32)
-    medium = mi.load_dict({"type": "heterogeneous", "albedo": 0.5,
-                           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None])}})
-    return medium, grid
+    return _grid_medium(grid), grid
+
+
+def _rays_across_x(spread, n=512, seed=3):
+    """(rays, t0, t1): n rays from the face x = 0 of the unit cube, mostly along +x (y and z slopes uniform
+    in [-spread, spread]), with where they enter (t0 >= 0) and leave it."""
+    import drjit as dr
+    import mitsuba as mi
+
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(0, 1, (n, 3)) * [0, 1, 1]
+    d = np.stack([np.ones(n), rng.uniform(-spread, spread, n), rng.uniform(-spread, spread, n)], 1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
+    return ray, dr.maximum(t0, 0.0), t1
 
 
 @pytest.mark.parametrize("majorant_step,tol", [(None, 1e-5), (0.1, 0.01)])
 def test_majorant_grid_steps(majorant_step, tol):
     """Leaping and masked lookups through the majorant grid change nothing; long steps where the block
     majorant is small stay within tol of the fine march."""
-    import drjit as dr
     import mitsuba as mi
 
     from volcone.integrators.march import optical_depth
@@ -87,14 +105,7 @@ def test_majorant_grid_steps(majorant_step, tol):
 
     medium, grid = _blob_medium()
     occ = Occupancy(grid, Box((0, 0, 0), (1, 1, 1)), 4)
-    rng = np.random.default_rng(3)
-    n = 512
-    o = rng.uniform(0, 1, (n, 3)) * [0, 1, 1]
-    d = np.stack([np.ones(n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n)], 1)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
-    t0 = dr.maximum(t0, 0.0)
+    ray, t0, t1 = _rays_across_x(0.3)
     kw = dict(step=0.5 / 24, tau_max=1e4, kappa=opaque(0.5))
     _, fine, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), **kw)
     _, got, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), occ=occ, majorant_step=majorant_step, **kw)
@@ -107,7 +118,6 @@ def test_long_steps_in_thin_blocks_keep_thin_sheets():
     """majorant_step's long steps (a whole number of steps, at most LONG_STEPS) through a thin medium with
     one-voxel sheets in it: the optical depth stays within 10 % per ray (steps of two voxels across a
     sheet of one) and within 1 % on average."""
-    import drjit as dr
     import mitsuba as mi
 
     from volcone.integrators.march import LONG_STEPS, optical_depth
@@ -117,20 +127,12 @@ def test_long_steps_in_thin_blocks_keep_thin_sheets():
     n = 64
     grid = np.full((n, n, n), 0.5, np.float32)
     grid[:, :, [9, 23, 40, 51]] = 3.0  # sheets across x (z, y, x order)
-    medium = mi.load_dict({"type": "heterogeneous", "albedo": 0.5,
-                           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(grid[..., None])}})
+    medium = _grid_medium(grid)
     occ = Occupancy(grid, Box((0, 0, 0), (1, 1, 1)), 16)
-    rng = np.random.default_rng(3)
-    m = 512
-    o = rng.uniform(0, 1, (m, 3)) * [0, 1, 1]
-    d = np.stack([np.ones(m), rng.uniform(-0.5, 0.5, m), rng.uniform(-0.5, 0.5, m)], 1)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ray = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
-    _, t0, t1 = mi.BoundingBox3f([0, 0, 0], [1, 1, 1]).ray_intersect(ray)
+    ray, t0, t1 = _rays_across_x(0.5)
     kw = dict(step=0.5 / n, tau_max=1e4, kappa=opaque(0.5))
-    _, fine, _, _ = optical_depth(medium, ray, dr.maximum(t0, 0.0), t1, mi.Bool(True), **kw)
-    _, got, _, _ = optical_depth(medium, ray, dr.maximum(t0, 0.0), t1, mi.Bool(True), occ=occ,
-                                 majorant_step=0.1, **kw)
+    _, fine, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), **kw)
+    _, got, _, _ = optical_depth(medium, ray, t0, t1, mi.Bool(True), occ=occ, majorant_step=0.1, **kw)
     rel = np.array(got) / np.array(fine) - 1
     assert LONG_STEPS <= 8
     assert abs(rel.mean()) < 0.01 and np.abs(rel).max() < 0.1, (rel.mean(), np.abs(rel).max())
