@@ -12,12 +12,17 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .cone_table import build_cone_table
+from .cone_table import SPLIT_DIVISOR, build_cone_table
 from .march import optical_depth
 from .medium import R2, TAU_OPAQUE, Box, opaque
 
 SPLIT_TILT = {3: 1.0 - 1.0 / 2.1547, 7: 1.0 - 1.0 / 3.01}  # sub-cone tilt / theta (METHOD 1.7)
 AZIMUTHS_DEG = {3: (30.0, 150.0, 270.0), 7: (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)}
+#: the near field's length relative to near_field / tan(theta), by split: a split-7 cone's sub-cones are a
+#: third of its width, a split-3 cone's about a half, so at the same end the first Gaussians (sigma_0 wide)
+#: would fill more of a split-7 sub-cone and blur the dense surfaces it passes by into it. Backpack's floor
+#: at 256 spp 0.0302 -> 0.0275, vis_male_moderate's 0.0089 -> 0.0072 (README, table of ideas)
+NEAR_GROWTH = {7: SPLIT_DIVISOR[7] / SPLIT_DIVISOR[3]}
 
 
 class DevicePyramid:
@@ -92,8 +97,10 @@ class DeviceTables:
         near = 0.0
         if near_field > 0:
             # until the radius reaches near_field sigma_0, and at least near_min sigma_0 out (3: the first
-            # Gaussian sample does not reach back over the apex)
-            near = min(max(near_field / math.tan(math.radians(half_angle)), near_min) * sigma0, length)
+            # Gaussian sample does not reach back over the apex); a split-7 cone until its sub-cones are as
+            # wide as a split-3 cone's are there (NEAR_GROWTH)
+            grow = NEAR_GROWTH.get(split, 1.0)
+            near = min(max(near_field * grow / math.tan(math.radians(half_angle)), near_min) * sigma0, length)
         t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near),
                              r_sigma=r_sigma)
         level = np.minimum(np.asarray(t.level, np.int64), n_levels - 1)

@@ -65,7 +65,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - Distance from the cone apex to its first sample, in units of sigma_0 (paper: 3). (Default: preset's)
      * - near_field
        - |float|
-       - March the unfiltered extinction from the apex until the cone radius reaches this many sigma_0,
+       - March the unfiltered extinction from the apex until the cone radius reaches this many sigma_0
+         (a split-7 cone: until its sub-cones are as wide as a split-3 cone's are there, 1.4x further),
          then continue with the Gaussian samples; 0 disables it (paper). (Default: preset's)
      * - max_step_depth
        - |float|

@@ -80,3 +80,24 @@ def test_cell_directions_of_a_whole_cone_are_uniform_on_its_disk_and_keep_the_st
     cy = np.array([y[cell == c].mean() for c in range(16)])
     gaps = np.hypot(cx[:, None] - cx[None], cy[:, None] - cy[None]) + np.eye(16)
     assert gaps.min() > 0.1 * math.sin(theta)
+
+
+@pytest.mark.parametrize("half_angle", [5.0, 15.0, 30.0])
+def test_near_field_ends_where_the_sub_cones_of_split_3_and_7_are_equally_wide(half_angle):
+    """A split-7 cone's sub-cones are a third of its width: its near field runs on until they are as wide as a
+    split-3 cone's sub-cones at the end of its own (so its first Gaussians, sigma_0 wide, fill no more of the
+    sub-cone); an unsplit cone's ends where the cone's radius is near_field sigma_0."""
+    from volcone.integrators.cone_kernels import DeviceTables
+    from volcone.integrators.cone_table import SPLIT_DIVISOR
+
+    t = DeviceTables()
+    for split in (1, 3, 7):
+        t.add(f"s{split}", half_angle, split, 1e4, 1.0, 12, 3.0, 8.0, "unit", False, 1.0, 16.0, 3.0)
+    theta = math.radians(half_angle)
+
+    def sub_radius(split):
+        return t.specs[f"s{split}"].near * math.tan(theta / SPLIT_DIVISOR[split])
+
+    assert t.specs["s1"].near * math.tan(theta) == pytest.approx(8.0)
+    assert sub_radius(7) == pytest.approx(sub_radius(3), rel=0.02)
+    assert t.specs["s7"].near > 1.3 * t.specs["s3"].near
