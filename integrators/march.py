@@ -28,6 +28,14 @@ def leap(occ, ray, t, active, h):
     return dr.select(empty, t + dr.floor((t_exit - t) / h) * h, t), empty, m, t_exit
 
 
+def skip_unless(cond, true_fn, false_fn, *args):
+    """true_fn(*args) where cond, else false_fn(*args), as a branch: on the CPU a masked lookup costs what an
+    active one does, and a branch skips it for every packet of lanes that has no lane needing it (the
+    long steps of thin blocks need no probe: emission-absorption 0.88 -> 0.70 s on engine_moderate at
+    128x128, 64 spp, scratch)."""
+    return dr.if_stmt(args=args, cond=cond, true_fn=true_fn, false_fn=false_fn)
+
+
 def shorten(seg, kappa, sigma_t):
     """seg, shortened so that seg * sigma_t stays below kappa."""
     return dr.minimum(seg, kappa / dr.maximum(sigma_t, 1e-30))
@@ -230,14 +238,15 @@ def optical_depth(medium, ray, t0, t1, active, *, step, tau_max, kappa=None, pro
                 seg = shorten(seg, kappa, sig(t + 0.5 * seg))
             elif probe_mid:  # s_t <= m: no shortening possible where m seg <= kappa
                 need = active & ~(within & (m * seg <= kappa))
-                seg = dr.select(need, shorten(seg, kappa, sig(t + 0.5 * seg, need)), seg)
+                seg = skip_unless(need, lambda seg, t: shorten(seg, kappa, sig(t + 0.5 * seg, need)),
+                                  lambda seg, t: seg, seg, t)
             seg = dr.maximum(seg, dr.minimum(h_min, t1 - t))
         if within is None:
             s_m, s_b = sig(t + 0.5 * seg), sig(t + seg)
         else:
             look = active & ~(empty & within)
-            s_m = dr.select(look, sig(t + 0.5 * seg, look), 0.0)
-            s_b = dr.select(look, sig(t + seg, look), 0.0)
+            s_m, s_b = skip_unless(look, lambda seg, t: (sig(t + 0.5 * seg, look), sig(t + seg, look)),
+                                   lambda seg, t: (mi.Float(0.0), mi.Float(0.0)), seg, t)
         d_tau = seg * (s_a + 4 * s_m + s_b) / 6
         if tau_star is None:
             return t + seg, tau + d_tau, s_b, x_t, mi.Bool(False)
@@ -314,5 +323,5 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     return L, T_tot
 
 
-__all__ = ["SHADE_AT", "leap", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
+__all__ = ["SHADE_AT", "leap", "skip_unless", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
            "optical_depth", "march_quantiles"]
