@@ -43,20 +43,21 @@ _EXTRA = {"vis_male": "improved", "engine_moderate": "improved", "bonsai": "impr
 MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # by config: one scene at a time
 
 #: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4; the
-#: default's re-measured with r_sigma 16 and the sphere strides (lower on four configs, engine's unchanged)
+#: default's re-measured with r_sigma 16 and the sphere strides (lower on four configs, engine's unchanged);
+#: vis_male_moderate's (split 7) re-measured with its longer near field (0.015 -> 0.013, accurate 0.166 -> 0.150)
 THRESHOLDS = {
     ("vis_male", "sampled"): 0.0362, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
     ("engine", "sampled"): 0.0431, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
     ("bonsai", "sampled"): 0.0290, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
-    ("vis_male_moderate", "sampled"): 0.0159, ("vis_male_moderate", "paper"): 0.8057,
-    ("vis_male_moderate", "accurate"): 0.1679,
+    ("vis_male_moderate", "sampled"): 0.0140, ("vis_male_moderate", "paper"): 0.8057,
+    ("vis_male_moderate", "accurate"): 0.1514,
     ("engine_moderate", "sampled"): 0.0269, ("engine_moderate", "paper"): 0.7849,
     ("engine_moderate", "improved"): 0.1183,
     ("bonsai_moderate", "sampled"): 0.0230, ("bonsai_moderate", "paper"): 0.4485,
     ("bonsai_moderate", "accurate"): 0.2387,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x, except for
-#: the default on the moderate configs, whose errors (1.8-2.7 %) are 1.8-2.5x the noise of the least noisy
+#: the default on the moderate configs, whose errors (1.3-2.4 %) are 1.7-2.5x the noise of the least noisy
 #: reference there is (the 256x256 one averaged down 4x; 0.8-1.3 % on the whole image, 0.5 % on the object).
 #: The corrected error still holds there: it subtracts mean(stderr^2), a third of the squared error at
 #: most, and that mean over 12288 pixel values of stderr^2 estimated from 26-61 batches is known to < 1 %.
