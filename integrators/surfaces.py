@@ -195,13 +195,13 @@ class SurfaceLighting:
             f = bsdf.eval(ctx, si, si.to_local(d), active)  # f cos, 0 below the surface
             lit = active & (dr.max(f) > 0)
             ha = self.sun_half_angles[i]
-            n_dirs = 1 if sample is None else self.sun_samples
             reach = self.reach(si.p, d, ha, lit)
             T = mi.Float(0.0)
-            for u_j in lattice_shifts(sample, n_dirs):
+            dirs = lattice_shifts(sample, self.sun_samples)  # the axis alone without a sample
+            for u_j in dirs:
                 seen = self.visible(si.spawn_ray(in_cone(d, s.half_angle_deg, u_j)), lit)
                 T += dr.select(seen, self.cone_T(f"surface_sun{i}", si.p, d, reach, seen, u_j), 0.0)
-            T *= opaque(1.0 / n_dirs)
+            T *= opaque(1.0 / len(dirs))
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
             L += dr.select(lit, E * f * T, 0.0)
