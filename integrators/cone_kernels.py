@@ -252,7 +252,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         far = near if far_sampled else dirs
         acc, last, prev = run(t.start, t.end, far, acc, [zero] * len(dirs), mi.Float(0.0))
         return _average(acc, theta)
-    d = axis if sample is None else cell_directions(frame, theta, 1, sample, rotation)[0]
+    d = axis if sample is None else cell_directions(frame, theta, 1, sample, None)[0]  # n = 1 takes no turn
     if t.n_near == 0:
         tau0 = zero
     elif sample is None:
