@@ -154,16 +154,19 @@ class SurfaceLighting:
         return self.scene.ray_intersect(ray, mi.RayFlags.All, mi.Bool(active))
 
     def visible(self, origin_ray, active):
-        """True where the ray (to infinity) meets no surface."""
-        return ~self.scene.ray_test(origin_ray, mi.Bool(active))
+        """True where the ray (to infinity) meets no surface, False where inactive: the result masks the
+        cones traced behind it (``ray_test`` is False on inactive lanes, whose cones were traced for nothing:
+        engine_cut 1.38x the time, scratch)."""
+        active = mi.Bool(active)
+        return active & ~self.scene.ray_test(origin_ray, active)
 
     def occluding(self, cone_T, sample=None):
         """The medium's cone_T(kind, p, axis, half_angle_deg, max_dist, active) times the surfaces' hard
         visibility along the cone (a direction drawn inside it with ``sample``, else its axis)."""
         def T(kind, p, axis, half_angle_deg, max_dist, active):
-            t = cone_T(kind, p, axis, half_angle_deg, max_dist, active)
-            d = in_cone(axis, half_angle_deg, sample)
-            return dr.select(self.visible(mi.Ray3f(p, d), active), t, 0.0)
+            # the ray test first: a cone the surfaces hide is not traced
+            seen = self.visible(mi.Ray3f(p, in_cone(axis, half_angle_deg, sample)), active)
+            return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)
         return T
 
     def reach(self, p, axis, half_angle_deg, active):

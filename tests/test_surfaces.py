@@ -111,6 +111,29 @@ def test_a_surface_that_occludes_nothing_changes_no_pixel():
     np.testing.assert_allclose(beside, alone, rtol=1e-6, atol=1e-7)
 
 
+def test_visibility_is_false_on_inactive_lanes():
+    """``visible`` masks the cones traced behind it: a lane that needs no cone (no surface hit, a surface
+    facing away from the sun) must not be marked visible, or its cones are traced for nothing (Mitsuba's
+    ray_test is False there, so its negation was True)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.gaussian_setup import prepare
+    from volcone.integrators.surfaces import surface_setup
+
+    scene = floor_scene()
+    integ = mi.load_dict({"type": "gaussian_cone"})
+    surf = surface_setup(integ, scene, prepare(integ, scene))
+    n = 64
+    rays = mi.Ray3f(mi.Point3f(0, 0, 5), mi.Vector3f(0, 0, 1))  # upward, above everything: hits nothing
+    rays = dr.gather(mi.Ray3f, rays, dr.zeros(mi.UInt32, n))
+    active = dr.arange(mi.UInt32, n) % 2 == 0
+    seen = np.array(surf.visible(rays, active))
+    assert seen[::2].all() and not seen[1::2].any()
+    down = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, -1))  # toward the floor: hidden where active
+    assert not np.array(surf.visible(dr.gather(mi.Ray3f, down, dr.zeros(mi.UInt32, n)), active)).any()
+
+
 def _floor_under_slab(sigma, light, half_angle=5.0, thickness=10.0):
     """A purely absorbing slab |z| < thickness / 2 above a diffuse floor (albedo 0.5) 0.5 below it; the camera
     sits between them, looking down: the floor's radiance is its direct lighting through the slab alone."""
