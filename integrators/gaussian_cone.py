@@ -106,11 +106,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - |string|
        - ``steps``: evaluate the cones at every step of the primary march and composite (the paper);
          ``sampled``: march the primary ray for its optical depth only, then evaluate the cones at
-         ``shading_points`` scattering points per pixel sample, at stratified quantiles of T(t) sigma_t(t),
-         each weighted (1 - T) / K. (Default: preset's)
+         K scattering points per pixel sample (``shading_points``), at stratified quantiles of
+         T(t) sigma_t(t), each weighted (1 - T) / K. (Default: preset's)
      * - shading_points
        - |int|
-       - K, the number of shading points per pixel sample with ``shading=sampled``: 1..256. (Default: preset's)
+       - K, the most shading points per pixel sample with ``shading=sampled``: 1..256; a ray of opacity
+         1 - T gets ceil(K (1 - T)) of them, at least one (a thin ray contributes little). (Default: preset's)
      * - stratify
        - |bool|
        - Under Mitsuba's ``independent`` sampler, stratify each pixel's sample positions (jittered over

@@ -281,7 +281,8 @@ QUANTILE_CHECKPOINTS = 7
 
 def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: int, step: float,
                     termination: float, kappa=None, occ=None, majorant_step=None):
-    """``n_points`` lighting evaluations along the ray, at depths drawn from its scattering distribution.
+    """Lighting evaluations along the ray, at depths drawn from its scattering distribution: K =
+    ceil(``n_points`` (1 - T_tot)) of them, at least 1, T_tot the ray's transmittance.
 
     The ray's scattering distribution in [t0, t1] has the CDF (1 - T(t)) / (1 - T_tot); the K points sit at
     its quantiles (k + xi) / K (``xi`` uniform, one per pixel sample: stratified), each weighted
@@ -297,8 +298,11 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     _, tau_tot, _, _, cps = optical_depth(medium, ray, t0, t1, active, checkpoints=QUANTILE_CHECKPOINTS, **march)
     T_tot = dr.exp(-tau_tot)
     opacity = 1 - T_tot
-    n = dr.opaque(mi.UInt32, n_points)
-    inv_n = opaque(1.0 / n_points)
+    # K = ceil(n_points * opacity) points, at least 1: a ray through thin matter contributes little, and its
+    # depth estimate is as stratified with one point (Neyman's allocation, points in proportion to the
+    # weight 1 - T_tot); unbiased for any K
+    n = dr.clip(mi.UInt32(dr.ceil(opacity * opaque(n_points))), 1, dr.opaque(mi.UInt32, n_points))
+    inv_n = 1.0 / mi.Float(n)
     wi = -ray.d
     go = active & (T_tot < 1)
 

@@ -61,6 +61,26 @@ def test_quantile_shading_is_the_single_scattering_integral():
         assert np.array(L)[0, 0] == pytest.approx(0.5 * (1 - math.exp(-sigma * length)), rel=1e-5)
 
 
+def test_quantile_points_in_proportion_to_the_rays_opacity():
+    """K = ceil(n_points (1 - T)) points, at least one: a radiance of 1 at the first point only gives
+    L = albedo (1 - T) / K, and the integral is still exact with a radiance of 1 at every point."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.march import march_quantiles
+
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1))
+    for sigma, k_max, k_expected in ((0.05, 4, 1), (0.2, 4, 2), (0.5, 4, 3), (3.0, 4, 4), (0.05, 1, 1),
+                                     (3.0, 2, 2)):
+        alpha = 1 - math.exp(-sigma * 2.0)
+        for first_only, want in ((True, 0.5 * alpha / k_expected), (False, 0.5 * alpha)):
+            L, _ = march_quantiles(_medium(sigma), ray, mi.Float(0.0), mi.Float(2.0), mi.Bool(True), mi.Float(0.37),
+                                   lambda p, wi, lit, k: mi.Color3f(dr.select(k == 0, 1.0, 0.0) if first_only
+                                                                    else 1.0),
+                                   n_points=k_max, step=0.25, termination=1e-6)
+            assert np.array(L)[0, 0] == pytest.approx(want, rel=1e-5), (sigma, k_max, first_only)
+
+
 def _grid_medium(grid):
     """A heterogeneous medium on the unit cube with extinction ``grid`` (z, y, x), albedo 0.5."""
     import mitsuba as mi
