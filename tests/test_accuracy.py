@@ -44,16 +44,18 @@ MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # b
 
 #: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4; the
 #: default's re-measured with r_sigma 16 and the sphere strides (lower on four configs, engine's unchanged);
-#: vis_male_moderate's (split 7) re-measured with its longer near field (0.015 -> 0.013, accurate 0.166 -> 0.150)
+#: vis_male_moderate's (split 7) re-measured with its longer near field (0.015 -> 0.013, accurate 0.166 -> 0.150);
+#: the default's re-measured with its shading points in proportion to the opacity (one for a thin ray: more pixel
+#: noise at equal spp, less time): engine 0.040 -> 0.042, bonsai, engine_moderate, bonsai_moderate within 0.001
 THRESHOLDS = {
     ("vis_male", "sampled"): 0.0362, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
-    ("engine", "sampled"): 0.0431, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
-    ("bonsai", "sampled"): 0.0290, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
+    ("engine", "sampled"): 0.0450, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
+    ("bonsai", "sampled"): 0.0291, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
     ("vis_male_moderate", "sampled"): 0.0140, ("vis_male_moderate", "paper"): 0.8057,
     ("vis_male_moderate", "accurate"): 0.1514,
-    ("engine_moderate", "sampled"): 0.0269, ("engine_moderate", "paper"): 0.7849,
+    ("engine_moderate", "sampled"): 0.0279, ("engine_moderate", "paper"): 0.7849,
     ("engine_moderate", "improved"): 0.1183,
-    ("bonsai_moderate", "sampled"): 0.0230, ("bonsai_moderate", "paper"): 0.4485,
+    ("bonsai_moderate", "sampled"): 0.0233, ("bonsai_moderate", "paper"): 0.4485,
     ("bonsai_moderate", "accurate"): 0.2387,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x, except for
