@@ -75,9 +75,9 @@ PRESETS = {
                         near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
                         shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
-    # evaluated at 2 points per pixel sample at stratified quantiles of the primary ray's scattering
-    # distribution T(t) sigma_t(t) instead of at every primary step (unbiased in depth for any number of
-    # points; its cost no longer grows with the steps through matter):
+    # evaluated at up to 2 points per pixel sample (one for a ray of opacity up to 0.5) at stratified
+    # quantiles of the primary ray's scattering distribution T(t) sigma_t(t) instead of at every primary step
+    # (unbiased in depth for any number of points; its cost no longer grows with the steps through matter):
     # (1) unit amplitude: a uniform medium gets its own optical depth (the paper's 2 (p_r sigma / r)^2 is
     #     0.46-1.27 of it); (2) r_c = 4 sigma instead of 2 sigma: every Gaussian's 2 sigma support stays
     #     inside its (sub-)cone, so a surface the cone passes by does not leak into it (the darkening of
