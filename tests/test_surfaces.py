@@ -134,6 +134,27 @@ def test_visibility_is_false_on_inactive_lanes():
     assert not np.array(surf.visible(dr.gather(mi.Ray3f, down, dr.zeros(mi.UInt32, n)), active)).any()
 
 
+def test_a_surface_cone_runs_to_the_box_edge_from_inside_and_across_the_sphere_from_outside():
+    """reach: from inside the unit box, the distance to its face along the axis (as the medium's own cones);
+    from outside, to the far side of the box's bounding sphere, or 0 where the cone misses it."""
+    import mitsuba as mi
+
+    from volcone.integrators.gaussian_setup import prepare
+    from volcone.integrators.surfaces import surface_setup
+
+    scene = floor_scene()
+    integ = mi.load_dict({"type": "gaussian_cone"})
+    surf = surface_setup(integ, scene, prepare(integ, scene))
+    R = math.sqrt(3) / 2  # the bounding sphere of the box [-0.5, 0.5]^3
+    p = mi.Point3f([0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, -0.2, -3.0])
+    d = mi.Vector3f([1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 1.0])
+    got = np.array(surf.reach(p, d, 5.0, mi.Bool(True)))
+    np.testing.assert_allclose(got[:2], [0.4, 0.7], rtol=1e-6)  # inside: to the face x = 0.5, z = 0.5
+    assert got[2] == pytest.approx(3.0 + R, rel=1e-6)  # from below, toward the box
+    miss = np.array(surf.reach(mi.Point3f(0, 0, -3), mi.Vector3f(1, 0, 0), 5.0, mi.Bool(True)))
+    assert miss[0] == 0.0
+
+
 def _floor_under_slab(sigma, light, half_angle=5.0, thickness=10.0):
     """A purely absorbing slab |z| < thickness / 2 above a diffuse floor (albedo 0.5) 0.5 below it; the camera
     sits between them, looking down: the floor's radiance is its direct lighting through the slab alone."""
