@@ -184,8 +184,7 @@ class SurfaceLighting:
         # side is up to twice as far, and the Gaussians there see nothing: engine_cut 0.83x the time, its
         # error at 256 spp unchanged, scratch)
         box = self.lighting.box
-        inside = dr.all((p >= box.lo) & (p <= box.hi))
-        return dr.select(inside, dr.minimum(reach, box.exit_distance(p, axis)), reach)
+        return dr.select(box.bbox().contains(p), dr.minimum(reach, box.exit_distance(p, axis)), reach)
 
     # ------------------------------------------------------------ shading
 
