@@ -22,6 +22,20 @@ from .scene_lighting import UnsupportedSceneError
 from .surfaces import surface_setup
 
 
+def points_per_sample(lighting) -> int:
+    """The most shading points per pixel sample where the scene leaves ``shading_points`` at 0: more points
+    cut the noise of where along the ray light scatters, at the cost of a point's lighting, so the dearer
+    a point's cones the fewer points: 2 where a point traces the sphere of cones (2 of 8 cones, each split
+    3), 4 where it traces the ``cone_phase`` AO cone (split 3 or 7), 8 where it is lit by suns alone (one
+    thin cone each). Error^2 x CPU time at 16 spp, 128x128 (README, table of ideas, session 9): against 2
+    points, 1.8x lower with 4 on vis_male_moderate and vis_male_t, 1.0-1.2x on vis_male and synthetic; with
+    8 instead of 4, 1.3-1.6x lower on engine_moderate and engine, the same on synthetic_bars; with the
+    sphere of cones 4 points were 0.8-1.1x as good as 2."""
+    if lighting.traces_sphere:
+        return 2
+    return 4 if lighting.traces_ao else 8
+
+
 class GaussianConeIntegrator(VolconeIntegrator):
     r"""
     .. _integrator-gaussian_cone:
@@ -111,7 +125,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - shading_points
        - |int|
        - K, the most shading points per pixel sample with ``shading=sampled``: 1..256; a ray of opacity
-         1 - T gets ceil(K (1 - T)) of them, at least one (a thin ray contributes little). (Default: preset's)
+         1 - T gets ceil(K (1 - T)) of them, at least one (a thin ray contributes little). 0: by what a
+         point's lighting costs (:func:`points_per_sample`): 2 where it traces the sphere of cones, 4 where
+         it traces the ``cone_phase`` AO cone, 8 where it is lit by suns alone. (Default: 0; ``paper``,
+         ``improved``, ``accurate``: 1)
      * - stratify
        - |bool|
        - Under Mitsuba's ``independent`` sampler, stratify each pixel's sample positions (jittered over
@@ -311,7 +328,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
                 return self.inscattered(b, p, wi, lit, u, surf, sub)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
-            L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at, n_points=o.shading_points,
+            L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at,
+                                   n_points=o.shading_points or points_per_sample(b.lighting),
                                    step=b.step, termination=o.termination, kappa=kappa, occ=b.occ,
                                    majorant_step=o.majorant_step or None)
         else:
@@ -332,4 +350,4 @@ class GaussianConeIntegrator(VolconeIntegrator):
         return L, mi.Bool(True), []
 
 
-__all__ = ["GaussianConeIntegrator", "PRESETS", "UnsupportedSceneError"]
+__all__ = ["GaussianConeIntegrator", "PRESETS", "UnsupportedSceneError", "points_per_sample"]

@@ -45,7 +45,7 @@ class GaussianConeOptions:
     termination: float = 0.01
     max_step_depth: float = 0.5
     shading: str = "sampled"
-    shading_points: int = 2
+    shading_points: int = 0
     stratify: bool = True
     empty_space_block: int = 8
     majorant_step: float = 0.1
@@ -75,7 +75,8 @@ PRESETS = {
                         near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
                         shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
-    # evaluated at up to 2 points per pixel sample (one for a ray of opacity up to 0.5) at stratified
+    # evaluated at up to 2 or 4 points per pixel sample (by the lighting's cost, gaussian_cone.points_per_sample;
+    # in proportion to the ray's opacity) at stratified
     # quantiles of the primary ray's scattering distribution T(t) sigma_t(t) instead of at every primary step
     # (unbiased in depth for any number of points; its cost no longer grows with the steps through matter):
     # (1) unit amplitude: a uniform medium gets its own optical depth (the paper's 2 (p_r sigma / r)^2 is
@@ -139,7 +140,7 @@ _READERS = {
     "termination": ("float", dict(lo=0.0, hi=1.0)),
     "max_step_depth": ("float", dict(lo=1e-3)),
     "shading": ("choice", dict(allowed=("steps", "sampled"))),
-    "shading_points": ("int", dict(lo=1, hi=256)),
+    "shading_points": ("int", dict(lo=0, hi=256)),
     "stratify": ("bool", {}),
     "empty_space_block": ("int", dict(lo=0, hi=256)),
     "majorant_step": ("float", dict(lo=0.0, hi=4.0)),

@@ -1,7 +1,7 @@
 """gaussian_cone against the committed volpath references of real configs (AO, shadows, both; dense and moderate).
 
 The reference of each config is its committed 256x256 volpath (max_depth=2) reference box-downsampled 4x to
-RES (exact: every scene uses the box filter), about 0.5 % noise on the object; it is loaded, never rendered
+RES (exact: every scene uses the box filter), 0.2-0.5 % noise on the object; it is loaded, never rendered
 here. gaussian_cone renders the config at full volume resolution with its own multijitter sampler (SPP per
 preset, seed 0; the medium's pyramid built once per config and pyramid mode: the file takes about 110 s on 2
 busy cores). The error is the relative RMSE on the whole image corrected for the reference's noise
@@ -46,26 +46,25 @@ MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # b
 #: default's re-measured with r_sigma 16 and the sphere strides (lower on four configs, engine's unchanged);
 #: vis_male_moderate's (split 7) re-measured with its longer near field (0.015 -> 0.013, accurate 0.166 -> 0.150);
 #: the default's re-measured with its shading points in proportion to the opacity (one for a thin ray: more pixel
-#: noise at equal spp, less time): engine 0.040 -> 0.042, bonsai, engine_moderate, bonsai_moderate within 0.001
+#: noise at equal spp, less time): engine 0.040 -> 0.042, bonsai, engine_moderate, bonsai_moderate within 0.001;
+#: and with the shading points by the lighting (gaussian_cone.points_per_sample: 4 with the AO cone, 8 with suns
+#: alone) against the less noisy references of session 9: vis_male 0.035 -> 0.0325, engine 0.042 -> 0.032,
+#: vis_male_moderate 0.013 -> 0.011, engine_moderate 0.024 -> 0.010 (the other presets' unchanged within 0.0005)
 THRESHOLDS = {
-    ("vis_male", "sampled"): 0.0362, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
-    ("engine", "sampled"): 0.0450, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
-    ("bonsai", "sampled"): 0.0291, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
-    ("vis_male_moderate", "sampled"): 0.0140, ("vis_male_moderate", "paper"): 0.8057,
+    ("vis_male", "sampled"): 0.0331, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
+    ("engine", "sampled"): 0.0328, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
+    ("bonsai", "sampled"): 0.0289, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
+    ("vis_male_moderate", "sampled"): 0.0113, ("vis_male_moderate", "paper"): 0.8057,
     ("vis_male_moderate", "accurate"): 0.1514,
-    ("engine_moderate", "sampled"): 0.0279, ("engine_moderate", "paper"): 0.7849,
+    ("engine_moderate", "sampled"): 0.0119, ("engine_moderate", "paper"): 0.7849,
     ("engine_moderate", "improved"): 0.1183,
     ("bonsai_moderate", "sampled"): 0.0233, ("bonsai_moderate", "paper"): 0.4485,
     ("bonsai_moderate", "accurate"): 0.2387,
 }
-#: how far below the error the reference's noise (on the whole image, as the error) must be: 3x, except for
-#: the default on the moderate configs, whose errors (1.3-2.4 %) are 1.7-2.5x the noise of the least noisy
-#: reference there is (the 256x256 one averaged down 4x; 0.8-1.3 % on the whole image, 0.5 % on the object).
-#: The corrected error still holds there: it subtracts mean(stderr^2), a third of the squared error at
-#: most, and that mean over 12288 pixel values of stderr^2 estimated from 26-61 batches is known to < 1 %.
-REF_NOISE_RATIO = {(c, "sampled"): 1.5 for c in ("vis_male_moderate", "engine_moderate", "bonsai_moderate")}
-#: and on bonsai, whose default's error (2.8 %) came within 2.6x of its reference's noise with r_sigma 16
-REF_NOISE_RATIO[("bonsai", "sampled")] = 2.0
+#: how far below the error the reference's noise (on the whole image, as the error) must be: 3x for every case
+#: (session 9: the references of the moderate configs and of bonsai were rendered on to 0.7-1.5 % noise on the
+#: object at 256x256, since the default's errors there had come within 1.1-2.6x of their noise)
+REF_NOISE_RATIO: dict = {}
 
 
 def _no_render(*args, **kwargs):

@@ -88,7 +88,7 @@ def test_refuses_scene_without_medium():
 
 @pytest.mark.parametrize("params,word", [({"split": 2}, "split"), ({"preset": "fast"}, "preset"),
                                          ({"step_size": -1.0}, "step_size"), ({"shading": "x"}, "shading"),
-                                         ({"shading_points": 0}, "shading_points"), ({"r_sigma": 0.1}, "r_sigma"),
+                                         ({"shading_points": -1}, "shading_points"), ({"r_sigma": 0.1}, "r_sigma"),
                                          ({"near_min": -1.0}, "near_min"), ({"shading_points": 2.5}, "shading_points")])
 def test_bad_parameters_name_the_parameter(params, word):
     import mitsuba as mi
@@ -153,6 +153,18 @@ def test_sampled_slab_exact_at_any_half_angle(split):
             / slab_ao_closed_form(0.2, 10.0, 0.8, ha) for ha in (45.0, 75.0)]
     print(f"the same along the sub-cone axes (cone_sampling false), tau 0.2 at 45 / 75 deg: {axes}")
     assert abs(axes[1] - 1) > abs(rows[6][2] - 1)  # the axes miss the spread of a wide cone's path lengths
+
+
+@pytest.mark.parametrize("config,points", [("engine", 8), ("vis_male", 4), ("bonsai", 2)])
+def test_shading_points_by_the_lighting(config, points):
+    """shading_points 0 (the default) is 2 where a point traces the sphere of cones (bonsai: isotropic under
+    a sky), 4 where it traces the cone_phase AO cone (vis_male), 8 where suns alone light it (engine): the
+    same image as the explicit count, and another than the neighbouring counts."""
+    scene = config_scene(config, volume={"downsample": 8})
+    auto = render_with("gaussian_cone", scene, seed=5)
+    np.testing.assert_array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=points))
+    for other in (points // 2, points * 2):
+        assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=other))
 
 
 @pytest.mark.slow
