@@ -30,11 +30,12 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
     js = out / "evaluate.json"
     settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "ref_noise": ref_noise, "downsample": downsample,
                 "params": params or {}}
-    done = {}
-    if resume and js.is_file():
+    done, others = {}, []
+    if js.is_file():  # rows of other configs with the same settings are kept (a run over some configs loses none)
         old = json.loads(js.read_text())
         if old.get("settings") == settings:
-            done = {r["config"]: r for r in old["rows"]}
+            done = {r["config"]: r for r in old["rows"]} if resume else {}
+            others = [r for r in old["rows"] if r["config"] not in configs]
     rows = []
     for name in configs:
         if name in done:
@@ -58,10 +59,11 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
                "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "flip": m["flip"], "ciede2000": m["ciede2000"]}
         rows.append(row)
         with atomic_write(js) as tmp:  # after every config: a stopped run resumes here
-            Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+            Path(tmp).write_text(json.dumps({"settings": settings, "rows": others + rows}, indent=2))
         if progress:
             print(f"{name}: rel RMSE {row['rel_rmse_corrected']:.3f} (corrected), gaussian_cone warm "
                   f"{warm:.2f} s, volpath {row['volpath_s']:.1f} s", flush=True)
+    rows = sorted(others + rows, key=lambda r: r["config"])
     with atomic_write(js) as tmp:
         Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
     with atomic_write(out / "evaluate.md") as tmp:

@@ -40,6 +40,16 @@ def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
     assert saved["rows"][0]["config"] == str(cfg)
     monkeypatch.setattr(bench, "bench_config", lambda *a, **k: pytest.fail("a finished config was run again"))
     bench.run([str(cfg)], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
+    # a run over another config keeps this one's row (and its own after it); --fresh re-measures only its own
+    other = dict(r, config="other")
+    monkeypatch.setattr(bench, "bench_config", lambda name, *a, **k: dict(other, config=name))
+    rows, _ = bench.run(["other"], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False)
+    assert [x["config"] for x in rows] == [str(cfg), "other"]
+    rows, _ = bench.run(["other"], res=8, spp_list=(2, 4), ref_noise=0.2, out=tmp_path / "out", progress=False,
+                        resume=False)
+    assert [x["config"] for x in rows] == [str(cfg), "other"]
+    saved = json.loads((tmp_path / "out" / "bench.json").read_text())
+    assert [x["config"] for x in saved["rows"]] == [str(cfg), "other"]
 
 
 def test_an_ablation_the_scene_refuses_is_listed_not_fatal(tmp_path, monkeypatch):
@@ -72,3 +82,12 @@ def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
     assert np.isfinite(row["rel_rmse_object"]) and row["ref_rel_noise_fg"] <= 0.2
     assert (tmp_path / "out" / "tiny_compare.png").is_file()
     assert "on the object" in (tmp_path / "out" / "evaluate.md").read_text()
+    # another config's row in the file (same settings) outlives a run over this one, resumed or fresh
+    js = tmp_path / "out" / "evaluate.json"
+    saved = json.loads(js.read_text())
+    saved["rows"].append(dict(row, config="other"))
+    js.write_text(json.dumps(saved))
+    for resume in (True, False):
+        rows = evaluate([str(cfg)], res=8, spp=2, ref_noise=0.2, out=tmp_path / "out", progress=False, resume=resume)
+        assert sorted(r["config"] for r in rows) == sorted([str(cfg), "other"])
+        assert "other" in (tmp_path / "out" / "evaluate.md").read_text()
