@@ -124,7 +124,7 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         return self.cached(f"env_{kind}", key, lambda: FilteredEnvironment(prefilter(env, half_angle_deg, kernel)))
 
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
-                       with_lobes: bool = True, prefilter_env: bool = True):
+                       prefilter_env: bool = True):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
         emitters); the grid's alignment check, the phase function's decomposition into lobes and the
         environment prefiltered per kind of cone (``prefilter_env``) are cached on their content."""
@@ -133,7 +133,7 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         self.cached("alignment", grid.key,
                     lambda: check_grid_alignment(grid, plugin=self.plugin))
         lobes = None
-        if read.env is not None and with_lobes:
+        if read.env is not None:
             lobes = self.cached("lobes", content_key(plugin_key(grid.medium.phase_function()), sphere_cones),
                                 lambda: ambient_lobes(grid.medium, sphere_cones, plugin=self.plugin))
         filtered = {}

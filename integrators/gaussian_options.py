@@ -75,8 +75,8 @@ PRESETS = {
                         near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
                         shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
-    # evaluated at up to 2 or 4 points per pixel sample (by the lighting's cost, gaussian_cone.points_per_sample;
-    # in proportion to the ray's opacity) at stratified
+    # evaluated at up to 2, 4 or 8 points per pixel sample (by the lighting's cost,
+    # gaussian_cone.points_per_sample; in proportion to the ray's opacity) at stratified
     # quantiles of the primary ray's scattering distribution T(t) sigma_t(t) instead of at every primary step
     # (unbiased in depth for any number of points; its cost no longer grows with the steps through matter):
     # (1) unit amplitude: a uniform medium gets its own optical depth (the paper's 2 (p_r sigma / r)^2 is

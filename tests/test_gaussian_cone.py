@@ -167,6 +167,17 @@ def test_shading_points_by_the_lighting(config, points):
         assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=other))
 
 
+def test_emission_absorption_takes_the_defaults_count_of_points():
+    """The benchmark's emission-absorption floor marches the same points as the default it is the floor of:
+    2 on bonsai (a sphere of cones), although it traces no cone."""
+    scene = config_scene("bonsai", volume={"downsample": 8})
+    ea = render_with("gaussian_cone", scene, seed=5, emission_absorption=True)
+    np.testing.assert_array_equal(ea, render_with("gaussian_cone", scene, seed=5, emission_absorption=True,
+                                                  shading_points=2))
+    assert not np.array_equal(ea, render_with("gaussian_cone", scene, seed=5, emission_absorption=True,
+                                              shading_points=8))
+
+
 @pytest.mark.slow
 def test_sampled_shading_points_are_unbiased():
     """1 and 8 stratified shading points per pixel sample estimate the same image (a heterogeneous
