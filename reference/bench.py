@@ -239,38 +239,20 @@ def _best(out):
 def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, out=RESULTS, resume=True,
         progress=True):
     from ..images import atomic_write
+    from .results_file import ConfigRows
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    js = out / "bench.json"
     settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise, "ablations": bool(ablations),
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
-    # the file's rows of other configs, measured with the same settings, are kept: a run over some configs
-    # refreshes (or, resuming, completes) those and loses no finished work
-    old_rows = []
-    if js.is_file():
-        old = json.loads(js.read_text())
-        if old.get("settings") == settings:
-            old_rows = old["rows"]
-    others = [r for r in old_rows if r["config"] not in configs]
-    rows = [r for r in old_rows if r["config"] in configs] if resume else []
-    done = {r["config"] for r in rows}
-    order = [r["config"] for r in old_rows] + [c for c in configs if c not in {r["config"] for r in old_rows}]
-
-    def write():
-        every = sorted(others + rows, key=lambda r: order.index(r["config"]))
-        with atomic_write(js) as tmp:
-            Path(tmp).write_text(json.dumps({"settings": settings, "rows": every}, indent=2))
-        return every
-
+    results = ConfigRows(out / "bench.json", settings, configs, resume)
     for name in configs:
-        if name in done:
+        if name in results.done:
             continue
         if progress:
             print(f"bench {name} ({res}x{res}):", flush=True)
-        rows.append(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress))
-        write()  # after every config: a stopped run resumes here
-    rows = write()
+        results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress))
+    rows = results.write()
     md = format_summary(rows, settings)
     with atomic_write(out / "bench.md") as tmp:
         Path(tmp).write_text(md)

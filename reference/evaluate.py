@@ -7,7 +7,6 @@ error maps (``<config>_compare.png``). Finished configs are kept in the JSON, so
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -21,25 +20,18 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
     from ..images import atomic_write, write_png
     from ..render import render_config
     from .harness import default_estimator, reference_for
+    from .results_file import ConfigRows
     from .figures import side_by_side
     from .groundtruth import object_mask
     from .metrics import all_metrics, relative_noise_corrected_rmse_on
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    js = out / "evaluate.json"
     settings = {"res": res, "spp": spp, "ref_spp": ref_spp, "ref_noise": ref_noise, "downsample": downsample,
                 "params": params or {}}
-    done, others = {}, []
-    if js.is_file():  # rows of other configs with the same settings are kept (a run over some configs loses none)
-        old = json.loads(js.read_text())
-        if old.get("settings") == settings:
-            done = {r["config"]: r for r in old["rows"]} if resume else {}
-            others = [r for r in old["rows"] if r["config"] not in configs]
-    rows = []
+    results = ConfigRows(out / "evaluate.json", settings, configs, resume)
     for name in configs:
-        if name in done:
-            rows.append(done[name])
+        if name in results.done:
             continue
         cfg = load_config(name)
         if downsample > 1:
@@ -57,15 +49,11 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
                "ref_rel_noise": m["ref_rel_noise"], "rel_rmse": m["rel_rmse"],
                "rel_rmse_corrected": m["rel_rmse_corrected"], "rel_rmse_object": m["rel_rmse_object"],
                "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "flip": m["flip"], "ciede2000": m["ciede2000"]}
-        rows.append(row)
-        with atomic_write(js) as tmp:  # after every config: a stopped run resumes here
-            Path(tmp).write_text(json.dumps({"settings": settings, "rows": others + rows}, indent=2))
+        results.add(row)
         if progress:
             print(f"{name}: rel RMSE {row['rel_rmse_corrected']:.3f} (corrected), gaussian_cone warm "
                   f"{warm:.2f} s, volpath {row['volpath_s']:.1f} s", flush=True)
-    rows = sorted(others + rows, key=lambda r: r["config"])
-    with atomic_write(js) as tmp:
-        Path(tmp).write_text(json.dumps({"settings": settings, "rows": rows}, indent=2))
+    rows = results.write()
     with atomic_write(out / "evaluate.md") as tmp:
         Path(tmp).write_text(format_table(rows, settings))
     return rows
