@@ -93,7 +93,7 @@ class DeviceTables:
     rows: dict = field(default_factory=lambda: {k: [] for k in ("pos", "level", "amp", "weight")})
 
     def add(self, name, half_angle, split, length, sigma0, n_levels, initial_step, near_field, amplitude,
-            analytic_first, near_step, r_sigma=2.0, near_min=3.0):
+            analytic_first, near_step, r_sigma=2.0, near_min=3.0, spacing=2.5):
         near = 0.0
         if near_field > 0:
             # until the radius reaches near_field sigma_0, and at least near_min sigma_0 out (3: the first
@@ -102,7 +102,7 @@ class DeviceTables:
             grow = NEAR_GROWTH.get(split, 1.0)
             near = min(max(near_field * grow / math.tan(math.radians(half_angle)), near_min) * sigma0, length)
         t = build_cone_table(half_angle, split, length, sigma0=sigma0, initial_step=max(initial_step, near),
-                             r_sigma=r_sigma)
+                             r_sigma=r_sigma, d_sigma=spacing / 2)
         level = np.minimum(np.asarray(t.level, np.int64), n_levels - 1)
         amp = np.asarray(t.amplitude, float) if amplitude == "paper" else np.ones(len(level))
         weight = np.asarray(t.weight, float).copy()

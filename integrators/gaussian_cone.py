@@ -100,6 +100,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis
          is jittered over it): 8 instead of 16 leaves engine_cut's and engine_floor's errors unchanged at
          0.8-0.9x the time. (Default: preset's)
+     * - sample_spacing
+       - |float|
+       - Interval between consecutive Gaussian samples of a cone at one level, in units of their sigma
+         (METHOD 1.6; across a doubling of sigma the interval is 1.5x this). The paper: 2.5; 4 (the
+         ``sampled`` default) has 0.8-0.9x the cones' samples and time at the same error, since each
+         sub-cone's samples lie along a random direction of its cell. (Default: preset's)
      * - cone_sampling
        - |bool|
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each

@@ -30,6 +30,7 @@ class GaussianConeOptions:
     pyramid_resolution: int = 0
     amplitude: str = "unit"
     r_sigma: float = 16.0
+    sample_spacing: float = 4.0
     sky_r_sigma: float = 8.0
     initial_step: float = 3.0
     analytic_first: bool = False
@@ -63,7 +64,7 @@ PRESETS = {
     # knob. The opacity filtered is that of one voxel: the paper's data have unit voxel spacing and its
     # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
     # (opacity_length="unit" keeps the per-world-unit variant).
-    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, analytic_first=True,
+    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5, analytic_first=True,
                      near_field=0.0, near_min=3.0, split_near_field=False, cone_sampling=False, sampled_axes=False,
                      max_step_depth=math.inf, shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
@@ -71,7 +72,8 @@ PRESETS = {
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
-    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, near_field=2.0,
+    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5,
+                        near_field=2.0,
                         near_min=3.0, cone_sampling=False, sampled_axes=False, shading="steps",
                         shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
@@ -105,6 +107,7 @@ PRESETS = {
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
     "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, sky_r_sigma=2.0,
+                        sample_spacing=2.5,
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
                         termination=1e-3, shading_points=1),
 }
@@ -127,6 +130,7 @@ _READERS = {
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
     "amplitude": ("choice", dict(allowed=("paper", "unit"))),
     "r_sigma": ("float", dict(lo=0.5, hi=16.0)),
+    "sample_spacing": ("float", dict(lo=0.5, hi=8.0)),
     "sky_r_sigma": ("float", dict(lo=0.5, hi=16.0)),
     "initial_step": ("float", dict(lo=0.0, hi=1e4)),
     "analytic_first": ("bool", {}),

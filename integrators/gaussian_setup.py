@@ -81,13 +81,13 @@ def prepare(integ, scene) -> GaussianConeSetup:
     pyr, occ = integ.cached("pyramid", medium_key, build_pyramid_and_occupancy)
     wanted = wanted_cones(lighting, o)
     table_key = content_key(medium_key, wanted, o.initial_step, o.near_field, o.amplitude, o.analytic_first,
-                            o.near_step, o.r_sigma, o.near_min)
+                            o.near_step, o.r_sigma, o.near_min, o.sample_spacing)
 
     def build_tables():
         t = DeviceTables()
         for name, ha, split, length in wanted:
             t.add(name, ha, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0, o.near_field,
-                  o.amplitude, o.analytic_first, o.near_step * voxel, o.r_sigma, o.near_min)
+                  o.amplitude, o.analytic_first, o.near_step * voxel, o.r_sigma, o.near_min, o.sample_spacing)
         return t.upload()
 
     tables = integ.cached("tables", table_key, build_tables)

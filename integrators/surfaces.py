@@ -281,14 +281,15 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
     pyr, voxel = b.pyr, lt.voxel
     table_key = content_key(key, wanted, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step, o.near_field,
                             o.amplitude, o.analytic_first, o.near_step, o.r_sigma, o.sky_r_sigma, o.near_min,
-                            voxel)
+                            o.sample_spacing, voxel)
 
     def build_tables():
         t = DeviceTables()
         for name, ha, split in wanted:
             r_sigma = o.sky_r_sigma if name == "surface_sky" else o.r_sigma
             t.add(name, ha, split, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
-                  o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, r_sigma, o.near_min)
+                  o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, r_sigma, o.near_min,
+                  o.sample_spacing)
         return t.upload()
 
     tables = integ.cached("surface_tables", table_key, build_tables)

@@ -45,6 +45,10 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("object space 128", {"light_cache": 128}, None),
     ("not stratified", {"stratify": False}, "independent"),
     ("every sphere and sky cone", {"sphere_stride": 1, "sky_stride": 1}, None),
+    ("Gaussians 2.5 sigma apart (the paper's)", {"sample_spacing": 2.5}, None),
+    # where the lighting's time goes (biased: the cones' time is the difference to the default)
+    ("no occlusion cones (occlusion_distance 0, 2 points)", {"occlusion_distance": 0.0, "shading_points": 2}, None),
+    ("no shadow cones (shadow_distance 0)", {"shadow_distance": 0.0}, None),
     ("accurate", {"preset": "accurate"}, None),
 ]
 DEFAULT_LABEL = "default"

@@ -101,3 +101,21 @@ def test_near_field_ends_where_the_sub_cones_of_split_3_and_7_are_equally_wide(h
     assert t.specs["s1"].near * math.tan(theta) == pytest.approx(8.0)
     assert sub_radius(7) == pytest.approx(sub_radius(3), rel=0.02)
     assert t.specs["s7"].near > 1.3 * t.specs["s3"].near
+
+
+@pytest.mark.parametrize("spacing", [2.5, 4.0])
+def test_device_table_rows_are_spacing_sigma_apart_within_a_level(spacing):
+    """DeviceTables.add(spacing=s): consecutive Gaussians s sigma apart at one level, s / 2 (sigma_a +
+    sigma_b) across a doubling (METHOD 1.6 with the paper's 2.5); the wider spacing has fewer rows."""
+    from volcone.integrators.cone_kernels import DeviceTables
+
+    t = DeviceTables()
+    for name, s in (("paper", 2.5), ("this", spacing)):
+        t.add(name, 20.0, 3, 443.0, 1.0, 12, 3.0, 8.0, "unit", False, 1.0, 16.0, 8.0, spacing=s)
+    t.upload()
+    spec = t.specs["this"]
+    pos = np.asarray(t.rows["pos"][spec.start:spec.end])
+    sigma = 2.0 ** np.asarray(t.rows["level"][spec.start:spec.end], float)
+    np.testing.assert_allclose(np.diff(pos), spacing / 2 * (sigma[:-1] + sigma[1:]), rtol=1e-6)
+    if spacing > 2.5:
+        assert spec.n_samples < 0.75 * t.specs["paper"].n_samples

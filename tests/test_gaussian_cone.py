@@ -167,6 +167,20 @@ def test_shading_points_by_the_lighting(config, points):
         assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=other))
 
 
+def test_sample_spacing_reaches_the_cones_and_the_paper_keeps_its_own():
+    """sample_spacing: the default's Gaussians 4 sigma apart (the same image as the explicit value, another
+    than the paper's 2.5 sigma), the `paper` preset's 2.5 sigma as published."""
+    scene = config_scene("bonsai", volume={"downsample": 8})
+    auto = render_with("gaussian_cone", scene, seed=5)
+    np.testing.assert_array_equal(auto, render_with("gaussian_cone", scene, seed=5, sample_spacing=4.0))
+    assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, sample_spacing=2.5))
+    paper = render_with("gaussian_cone", scene, seed=5, preset="paper")
+    np.testing.assert_array_equal(paper, render_with("gaussian_cone", scene, seed=5, preset="paper",
+                                                     sample_spacing=2.5))
+    assert not np.array_equal(paper, render_with("gaussian_cone", scene, seed=5, preset="paper",
+                                                 sample_spacing=4.0))
+
+
 def test_emission_absorption_takes_the_defaults_count_of_points():
     """The benchmark's emission-absorption floor marches the same points as the default it is the floor of:
     2 on bonsai (a sphere of cones), although it traces no cone."""
