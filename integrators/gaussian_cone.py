@@ -104,8 +104,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - |float|
        - Interval between consecutive Gaussian samples of a cone at one level, in units of their sigma
          (METHOD 1.6; across a doubling of sigma the interval is 1.5x this). The paper: 2.5; 4 (the
-         ``sampled`` default) has 0.8-0.9x the cones' samples and time at the same error, since each
-         sub-cone's samples lie along a random direction of its cell. (Default: preset's)
+         ``sampled`` default) has two thirds of the cones' samples, 0.81-0.95x the time at the same error,
+         since each sub-cone's samples lie along a random direction of its cell. (Default: preset's)
      * - cone_sampling
        - |bool|
        - With ``shading=sampled``: turn the split pattern by a random angle per evaluation and march each

@@ -101,7 +101,9 @@ PRESETS = {
     #     (sky_r_sigma: each prefilters its jittered cell), two directions in a sun's disk per surface
     #     point (sun_samples); (6) in thin blocks of the majorant grid, primary steps of up to 0.1
     #     optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
-    #     0.65-0.97x the time at the same error.
+    #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
+    #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
+    #     0.81-0.95x the time at the same error.
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
