@@ -19,6 +19,25 @@ from .occupancy import Occupancy
 from .pyramid import build_pyramid
 
 
+#: the options a cone's sample table depends on, beside its name, half-angle, split and length
+TABLE_OPTIONS = ("initial_step", "near_field", "amplitude", "analytic_first", "near_step", "r_sigma", "near_min",
+                 "sample_spacing")
+
+
+def table_options(o: GaussianConeOptions) -> tuple:
+    """The values of :data:`TABLE_OPTIONS` in ``o``: the part of a table cache's key the options make."""
+    return tuple(getattr(o, f) for f in TABLE_OPTIONS)
+
+
+def add_table(t: DeviceTables, o: GaussianConeOptions, pyr: DevicePyramid, voxel: float, name: str,
+              half_angle_deg: float, split: int, length: float, r_sigma: float | None = None) -> None:
+    """Add cone ``name``'s sample table to ``t`` as the options ``o`` set it (``r_sigma``: instead of
+    ``o.r_sigma``); ``voxel``: the medium's voxel (world), the unit of ``o.near_step``."""
+    t.add(name, half_angle_deg, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
+          o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel,
+          o.r_sigma if r_sigma is None else r_sigma, o.near_min, o.sample_spacing)
+
+
 @dataclass
 class GaussianConeSetup:
     lighting: Lighting
@@ -80,14 +99,12 @@ def prepare(integ, scene) -> GaussianConeSetup:
 
     pyr, occ = integ.cached("pyramid", medium_key, build_pyramid_and_occupancy)
     wanted = wanted_cones(lighting, o)
-    table_key = content_key(medium_key, wanted, o.initial_step, o.near_field, o.amplitude, o.analytic_first,
-                            o.near_step, o.r_sigma, o.near_min, o.sample_spacing)
+    table_key = content_key(medium_key, wanted, *table_options(o))
 
     def build_tables():
         t = DeviceTables()
         for name, ha, split, length in wanted:
-            t.add(name, ha, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0, o.near_field,
-                  o.amplitude, o.analytic_first, o.near_step * voxel, o.r_sigma, o.near_min, o.sample_spacing)
+            add_table(t, o, pyr, voxel, name, ha, split, length)
         return t.upload()
 
     tables = integ.cached("tables", table_key, build_tables)

@@ -47,6 +47,7 @@ import numpy as np
 
 from .cone_kernels import DeviceTables, _frac, cell_directions, cone_transmittance
 from .env_filter import needs_prefilter
+from .gaussian_setup import add_table, table_options
 from .keys import content_key, plugin_key
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
@@ -279,17 +280,14 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
     wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
         [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)]
     pyr, voxel = b.pyr, lt.voxel
-    table_key = content_key(key, wanted, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step, o.near_field,
-                            o.amplitude, o.analytic_first, o.near_step, o.r_sigma, o.sky_r_sigma, o.near_min,
-                            o.sample_spacing, voxel)
+    table_key = content_key(key, wanted, reach_max, pyr.sigma0, pyr.n_levels, *table_options(o), o.sky_r_sigma,
+                            voxel)
 
     def build_tables():
         t = DeviceTables()
         for name, ha, split in wanted:
-            r_sigma = o.sky_r_sigma if name == "surface_sky" else o.r_sigma
-            t.add(name, ha, split, reach_max, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
-                  o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, r_sigma, o.near_min,
-                  o.sample_spacing)
+            add_table(t, o, pyr, voxel, name, ha, split, reach_max,
+                      o.sky_r_sigma if name == "surface_sky" else None)
         return t.upload()
 
     tables = integ.cached("surface_tables", table_key, build_tables)
