@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..images import atomic_write
+
 
 class ConfigRows:
     """The rows of ``path`` measured with ``settings`` (a file with other settings counts as empty).
@@ -33,8 +35,6 @@ class ConfigRows:
         return sorted(self.rows.values(), key=lambda r: self.order.index(r["config"]))
 
     def write(self) -> list:
-        from volcone.images import atomic_write
-
         rows = self.all()
         with atomic_write(self.path) as tmp:
             Path(tmp).write_text(json.dumps({"settings": self.settings, "rows": rows}, indent=2))
