@@ -192,8 +192,10 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     (:func:`cell_directions`) instead of its axis: the near field, where the medium is marched unfiltered,
     becomes an unbiased estimate of the cone's transmittance there (a homogeneous slab is then exact at
     any half-angle), and the fixed directions of the split, a bias of every pixel, turn into noise that
-    averages over the pixel's samples. ``outside``: the apex may lie outside the box (a surface point);
-    the near field then runs only inside the box (:func:`near_field_depth`)."""
+    averages over the pixel's samples. ``max_dist``: the cone's length (world); from an apex inside the
+    box each direction's samples end where it leaves the box (``reach``). ``outside``: the apex may lie
+    outside the box (a surface point); the near field then runs only inside the box
+    (:func:`near_field_depth`), and from outside the samples run the whole ``max_dist``."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
@@ -216,15 +218,25 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         dist = dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length))
         return near_field_depth(medium, p, d, t, dist, active, kappa, occ, pyr.box if outside else None)
 
+    inside = mi.Bool(True) if not outside else pyr.box.bbox().contains(p)
+
+    def reach(d):
+        """Where the samples along d end: at max_dist, or where d leaves the box if the apex is inside it.
+        Each sub-cone ends where its own direction leaves the box: ending them all where the axis does
+        drops the matter that the cone still covers beyond it, at a box face that cuts through the
+        volume (a CT scan; scratch, an unseen stent scene, AO: 0.040 -> 0.008 relative RMSE)."""
+        return dr.select(inside, dr.minimum(max_dist, pyr.box.exit_distance(p, d)), max_dist)
+
     def run(j0, j1, dirs, acc, last, prev):
         j_end = dr.opaque(mi.UInt32, j1)
         n = len(dirs)
+        lim = [reach(d) for d in dirs]
 
         def cond(j, acc, last, prev):
-            alive = acc[0] < TAU_OPAQUE
-            for a in acc[1:]:
-                alive |= a < TAU_OPAQUE
-            return active & (j < j_end) & (prev < max_dist) & alive
+            alive = (acc[0] < TAU_OPAQUE) & (prev < lim[0])
+            for a, r in zip(acc[1:], lim[1:]):
+                alive |= (a < TAU_OPAQUE) & (prev < r)
+            return active & (j < j_end) & alive
 
         def body(j, acc, last, prev):
             pos = dr.gather(mi.Float, tables.pos, j)
@@ -234,7 +246,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
             acc, last = list(acc), list(last)
             for c in range(n):
                 tau = amp * pyr.lookup(lvl, p + pos * dirs[c])
-                acc[c] = acc[c] + (last[c] + tau) * w
+                acc[c] = dr.select(prev < lim[c], acc[c] + (last[c] + tau) * w, acc[c])
                 last[c] = tau
             return j + 1, tuple(acc), tuple(last), pos
 
@@ -256,7 +268,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     if t.n_near == 0:
         tau0 = zero
     elif sample is None:
-        tau0 = near_field_depth(medium, p, axis, t, max_dist, active, kappa, occ, pyr.box if outside else None)
+        tau0 = near_field_depth(medium, p, axis, t, reach(axis), active, kappa, occ, pyr.box if outside else None)
     else:
         tau0 = near_depth(d)
     # a cone that never splits runs its Gaussians along its sampled direction too (``far_sampled``): along

@@ -19,7 +19,7 @@ from .march import box_span, march_quantiles, march_steps
 from .medium import R2, opaque
 from .render_loop import render_stratified
 from .scene_lighting import UnsupportedSceneError
-from .surfaces import surface_setup
+from .surfaces import in_cone, surface_setup
 
 
 def points_per_sample(lighting) -> int:
@@ -270,8 +270,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
             cone_T = surfaces.occluding(cone_T, sample)
         # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
         rotation = None if sample is None else sample[1] * (2 * math.pi)
+        sun_dir = None if sample is None else lambda axis, ha: in_cone(axis, ha, sample)  # noqa: E731
         return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation,
-                                      subset=subset)
+                                      subset=subset, sun_dir=sun_dir)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's

@@ -137,8 +137,7 @@ def _light_caches(integ, scene, b: GaussianConeSetup, table_key):
                 out = []
                 for i in b.cached_suns:
                     d = mi.Vector3f(*lt.suns[i].to_light)
-                    dist = dr.minimum(lt.box.exit_distance(p, d), opaque(lt.L_sh))
-                    out.append(integ.cone_T(b, f"sun{i}", p, d, None, dist, active))
+                    out.append(integ.cone_T(b, f"sun{i}", p, d, None, opaque(lt.L_sh), active))
                 return out
             tex = cache.build("shadow", fn, len(b.cached_suns), occupied)
             dr.eval(tex.tensor())

@@ -9,8 +9,9 @@ At a shading point p seen from direction wi, the radiance scattered toward wi pe
 (:class:`~.scene_lighting.AmbientLobes` holds w_c and the sphere cones d_k, w_k; a :class:`~.scene_lighting.Sun`
 holds l_s and P_s, its radiance integrated over its solid angle). The integrators differ only in the cone
 transmittance T, which they pass in as a callback ``cone_T(kind, p, axis, half_angle_deg, max_dist, active)``,
-``kind`` being ``"ao"``, ``"sphere"`` or ``"sun<i>"``; pbrt-v4's majorant march with its callback is the
-model. Cones are only traced where they can matter: none of length 0 (the light is then unoccluded), none
+``kind`` being ``"ao"``, ``"sphere"`` or ``"sun<i>"`` and ``max_dist`` the cone's length, the occlusion or
+shadow distance (the callback ends the cone at the medium's box: gaussian_cone each sub-cone where its own
+direction leaves it); pbrt-v4's majorant march with its callback is the model. Cones are only traced where they can matter: none of length 0 (the light is then unoccluded), none
 toward a sun where the phase function is zero.
 """
 from __future__ import annotations
@@ -117,8 +118,7 @@ class Lighting:
         if lob.cone_weight > 0:
             T = 1.0
             if self.traces_ao:
-                T = cone_T("ao", p, wi, lob.cone_half_angle_deg, dr.minimum(self.box.exit_distance(p, wi), L_ao),
-                           active)
+                T = cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao, active)
             S += opaque(lob.cone_weight) * self.cone_radiance("ao", wi, active) * T
         if not lob.sphere_weights:
             return S
@@ -140,20 +140,23 @@ class Lighting:
 
         def body(k, S):
             d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
-            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_ao),
-                       active)
+            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active)
             w = dr.gather(mi.Float, self.sph_w, k) * wq
             return k + q, S + w * self.cone_radiance("sphere", d, active) * T
 
         _, S = dr.while_loop((mi.UInt32(first), S), cond, body, labels=("k", "S"), label="sphere_cones")
         return S
 
-    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None, subset=None):
+    def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None, subset=None,
+                    sun_dir=None):
         """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
         ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``, ``subset``: see
-        :meth:`ambient`."""
+        :meth:`ambient`. ``sun_dir(axis, half_angle_deg)``: a direction drawn in a sun's disk, at which its
+        phase function is evaluated (None: the axis). A phase function that changes within the disk (the
+        edge of a cone_phase lobe, a sharp hg) is then averaged over the sun as volpath sees it: at the axis
+        alone, a sun of 3 degrees at the edge of a 15 degree lobe lit the pixels there 0.25x (scratch)."""
         S = mi.Color3f(0.0)
         if self.env is not None:
             S += self.ambient(p, wi, active, cone_T, rotation, subset) if ambient is None else ambient
@@ -162,12 +165,13 @@ class Lighting:
         L_sh = opaque(self.L_sh)
         for i, s in enumerate(self.suns):
             d = mi.Vector3f(*(opaque(c) for c in s.to_light))
-            pv = phase_value(self.medium, p, wi, d, active)
+            wo = d if sun_dir is None or not s.half_angle_deg else sun_dir(d, s.half_angle_deg)
+            pv = phase_value(self.medium, p, wi, wo, active)
             lit = active & (dr.max(pv) > 0)  # no shadow cone where the phase function is zero
             T = None if sun_T is None else sun_T(i)
             if T is None:
                 T = 1.0 if not self.traces_suns else \
-                    cone_T(f"sun{i}", p, d, s.half_angle_deg, dr.minimum(self.box.exit_distance(p, d), L_sh), lit)
+                    cone_T(f"sun{i}", p, d, s.half_angle_deg, L_sh, lit)
             power = mi.Color3f(*(opaque(c) for c in s.power))
             S += dr.select(lit, power * pv * T, 0.0)
         return S

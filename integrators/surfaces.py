@@ -172,20 +172,18 @@ class SurfaceLighting:
 
     def reach(self, p, axis, half_angle_deg, active):
         """How far a cone from p must run to cover the medium's box: from outside the box, to the far side
-        of the box's bounding sphere if the cone meets that sphere, else 0; from inside, to the box's edge
-        along the axis (world)."""
+        of the box's bounding sphere if the cone meets that sphere, else 0 (world); from inside, the cone
+        ends at the box's edge (:func:`.cone_kernels.cone_transmittance`)."""
         v = self.centre - p
         dist = dr.norm(v)
         R = opaque(self.radius)
         cos_a = dr.dot(axis, v) / dr.maximum(dist, 1e-30)
         lim = opaque(math.radians(half_angle_deg)) + dr.asin(dr.minimum(R / dr.maximum(dist, 1e-30), 1.0))
         meets = (dist <= R) | (dr.acos(dr.clip(cos_a, -1.0, 1.0)) <= dr.minimum(lim, math.pi))
-        reach = dr.select(active & meets, dr.minimum(dist + R, opaque(self.reach_max)), 0.0)
-        # from inside the box, to where the axis leaves it, as the medium's own cones run (the sphere's far
-        # side is up to twice as far, and the Gaussians there see nothing: engine_cut 0.83x the time, its
-        # error at 256 spp unchanged, scratch)
-        box = self.lighting.box
-        return dr.select(box.bbox().contains(p), dr.minimum(reach, box.exit_distance(p, axis)), reach)
+        # from inside the box the cone itself ends each sub-cone where it leaves the box, as the medium's
+        # own cones do (the sphere's far side is up to twice as far, and the Gaussians there see nothing:
+        # engine_cut 0.83x the time at the axis' exit, its error at 256 spp unchanged, scratch)
+        return dr.select(active & meets, dr.minimum(dist + R, opaque(self.reach_max)), 0.0)
 
     # ------------------------------------------------------------ shading
 

@@ -279,7 +279,10 @@ class VoxelConeIntegrator(VolconeIntegrator):
         b = self._prepare(scene)
 
         def inscattered(p, wi, lit, _sampler):
-            return b.inscattered(p, wi, lit, lambda _kind, *a: self._cone_T(b, *a))
+            def cone_T(_kind, p, axis, half_angle_deg, max_dist, active):  # to where the axis leaves the box
+                return self._cone_T(b, p, axis, half_angle_deg, dr.minimum(max_dist, b.box.exit_distance(p, axis)),
+                                    active)
+            return b.inscattered(p, wi, lit, cone_T)
 
         L = primary_radiance(b, sampler, ray, active, inscattered, step=self.step_size * b.voxel,
                              termination=self.termination, shade_at=self.shade_at,

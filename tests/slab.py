@@ -102,10 +102,36 @@ def half_space_scene(alpha_deg, half_angle=20.0, sigma_voxel=2.3, n=64, res=8):
         "sky": {"type": "constant", "radiance": 1.0}})
 
 
+def box_face_scene(alpha_deg, sigma=2.0, half_angle=20.0, res=8):
+    """A grid that fills its whole box [-4, 4]^2 x [-1, 1] with extinction sigma (per world unit; 32 voxels per
+    unit), seen at alpha_deg from the normal of its top face, which is the box's own (a CT scan cut by its
+    box), by a narrow camera under the AO model (cone_phase + sky). With sigma 2 the box is 16 optical depths
+    wide and 4 deep: the half-space of :func:`half_space_ao_closed_form` within 2 %."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    g = np.full((64, 256, 256), sigma, np.float32)
+    a = math.radians(alpha_deg)
+    return mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 0.02,
+                   "to_world": T().look_at(origin=[400 * math.sin(a), 0, 1 + 400 * math.cos(a)],
+                                           target=[0, 0, 1], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "multijitter", "sample_count": 16}},
+        "box": {"type": "cube", "bsdf": {"type": "null"},
+                "interior": {"type": "heterogeneous", "albedo": 1.0,
+                             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g[..., None]),
+                                         "to_world": T().translate([-4, -4, -1]) @ T().scale([8, 8, 2])},
+                             "phase": {"type": "cone_phase", "half_angle": half_angle}}},
+        "sky": {"type": "constant", "radiance": 1.0}})
+
+
 def half_space_ao_closed_form(alpha_deg, half_angle_deg, n=400):
-    """An opaque half-space seen at alpha from its normal: <cos a' / (cos a' + cos alpha)> over the
+    """A homogeneous half-space seen at alpha from its normal: <cos a' / (cos a' + cos alpha)> over the
     cosine-weighted cone about the view direction (a' the angle of a cone direction to the normal; 0 below
-    the surface), the limit of albedo int sigma e^{-sigma s} T_cone(s) ds for sigma -> inf."""
+    the surface), which is albedo int sigma e^{-sigma s} T_cone(s) ds for any sigma (the half-space has no
+    length scale)."""
     a, th = math.radians(alpha_deg), math.radians(half_angle_deg)
     t = (np.arange(n) + 0.5) / n * th
     p = (np.arange(2 * n) + 0.5) / (2 * n) * 2 * math.pi

@@ -51,16 +51,19 @@ MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # b
 #: alone) against the less noisy references of session 9: vis_male 0.035 -> 0.0325, engine 0.042 -> 0.032,
 #: vis_male_moderate 0.013 -> 0.011, engine_moderate 0.024 -> 0.010 (the other presets' unchanged within 0.0005);
 #: and with the Gaussians 4 sigma apart (sample_spacing, session 10): bonsai 0.028 -> 0.0267, bonsai_moderate
-#: 0.022 -> 0.0215, the others within 0.001 (thresholds tightened where the rule gives less, never loosened)
+#: 0.022 -> 0.0215, the others within 0.001; and with each sub-cone ending where it leaves the box and a sun's
+#: phase function over its disk (session 11): bonsai_moderate 0.0215 -> 0.0192 against its reference rendered
+#: on to 0.8 % noise on the object, bonsai paper 0.606, the others within 0.002 (thresholds tightened where the
+#: rule gives less, never loosened)
 THRESHOLDS = {
-    ("vis_male", "sampled"): 0.0331, ("vis_male", "paper"): 1.4320, ("vis_male", "improved"): 0.2367,
+    ("vis_male", "sampled"): 0.0331, ("vis_male", "paper"): 1.4318, ("vis_male", "improved"): 0.2367,
     ("engine", "sampled"): 0.0328, ("engine", "paper"): 1.3143, ("engine", "accurate"): 0.1651,
-    ("bonsai", "sampled"): 0.0280, ("bonsai", "paper"): 0.6168, ("bonsai", "improved"): 0.1967,
+    ("bonsai", "sampled"): 0.0280, ("bonsai", "paper"): 0.6055, ("bonsai", "improved"): 0.1967,
     ("vis_male_moderate", "sampled"): 0.0113, ("vis_male_moderate", "paper"): 0.8057,
-    ("vis_male_moderate", "accurate"): 0.1514,
+    ("vis_male_moderate", "accurate"): 0.1473,
     ("engine_moderate", "sampled"): 0.0119, ("engine_moderate", "paper"): 0.7849,
-    ("engine_moderate", "improved"): 0.1183,
-    ("bonsai_moderate", "sampled"): 0.0227, ("bonsai_moderate", "paper"): 0.4485,
+    ("engine_moderate", "improved"): 0.1179,
+    ("bonsai_moderate", "sampled"): 0.0206, ("bonsai_moderate", "paper"): 0.4386,
     ("bonsai_moderate", "accurate"): 0.2387,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x for every case

@@ -119,6 +119,50 @@ def test_isotropic_lobe_under_the_sky_uses_sphere_cones():
     assert abs(gc / vp - 1) < 0.2
 
 
+def _sun_in_lobe(zenith_deg, sigma, thickness, lobe_deg, sun_deg, n=256):
+    """<f(wo) e^{-sigma s / cos wo}> over the sun's disk, integrated over the depth s of a slab seen from
+    straight above (up to the factors that do not depend on the sun's zenith angle): the cone_phase value
+    f = cos / (pi sin^2 lobe) inside the lobe about the vertical, 0 outside, the sun's radiance uniform over
+    its disk (cos uniform in [cos sun_deg, 1])."""
+    g, b, a = math.radians(zenith_deg), math.radians(sun_deg), math.radians(lobe_deg)
+    ct = 1 - (np.arange(n) + 0.5) / n * (1 - math.cos(b))
+    ph = (np.arange(2 * n) + 0.5) / (2 * n) * 2 * math.pi
+    CT, PH = np.meshgrid(ct, ph, indexing="ij")
+    st = np.sqrt(1 - CT ** 2)
+    wz = CT * math.cos(g) - st * np.cos(PH) * math.sin(g)  # the direction's z, the disk about zenith g
+    f = np.where(wz > math.cos(a), wz, 0.0)
+    s = (np.arange(200) + 0.5) / 200 * thickness
+    return float(sum(sigma * math.exp(-sigma * x) * np.mean(f * np.exp(-sigma * x / np.maximum(wz, 1e-6)))
+                     for x in s))
+
+
+@pytest.mark.parametrize("zenith", [13.5, 16.5])
+def test_a_sun_at_the_edge_of_a_cone_phase_lobe_is_averaged_over_its_disk(zenith):
+    """A sun of 3 degrees whose disk straddles the edge of a 15 degree cone_phase lobe (a sun behind the
+    viewer, the lobe toward the eye): the slab's radiance relative to the sun at the lobe's centre is the
+    disk's average of the phase function, as volpath integrates it. The phase at the sun's axis alone gave
+    about cos(13.5 deg) = 0.97 and 0."""
+    import mitsuba as mi
+
+    from slab import load_slab
+
+    def radiance(z_deg):
+        z = math.radians(z_deg)
+        sun = {"sun": {"type": "cone_light", "direction": [math.sin(z), 0.0, -math.cos(z)], "half_angle": 3.0,
+                       "irradiance": 4 * math.pi}}
+        cam = {"type": "perspective", "fov": 0.2,
+               "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 400], target=[0, 0, 0], up=[0, 1, 0]),
+               "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}},
+               "sampler": {"type": "multijitter", "sample_count": 1}}
+        scene = load_slab(0.02, 10.0, 0.8, {"type": "cone_phase", "half_angle": 15.0}, sun, sensor=cam)
+        return centre_value(render_with("gaussian_cone", scene, spp=64, hide_emitters=True))
+
+    expected = _sun_in_lobe(zenith, 0.02, 10.0, 15.0, 3.0) / _sun_in_lobe(0.0, 0.02, 10.0, 15.0, 3.0)
+    got = radiance(zenith) / radiance(0.0)
+    print(f"\nsun {zenith} deg from a 15 degree lobe's axis: {got:.3f} of the sun at its centre, expected {expected:.3f}")
+    assert got == pytest.approx(expected, abs=0.03)
+
+
 @pytest.mark.parametrize("split,tol", [(3, 0.05), (7, 0.02)])
 def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
     """improved preset, optical thickness 0.5-10, half-angles 5-60 degrees (measured: split 3 within 4 %,
@@ -267,3 +311,15 @@ def test_oblique_dense_surface_against_closed_form():
           + "; ".join(f"{k} " + " ".join(f"{r:.3f}" for r in v) for k, v in rows.items()))
     assert all(abs(r - 1) < 0.05 for r in rows["sampled"]), rows["sampled"]  # 80 degrees included
     assert abs(rows["sampled"][3] - 1) < abs(rows["sampled r_sigma 2"][3] - 1), rows
+
+
+@pytest.mark.parametrize("alpha", [60.0, 80.0])
+def test_a_box_face_that_cuts_the_medium_against_closed_form(alpha):
+    """A medium that fills its box up to the face the camera sees (a CT scan cut by its box), at 60 and 80
+    degrees from the face's normal, under AO: within 3 % of the half-space's closed form. Each sub-cone ends
+    where its own direction leaves the box; all of them ending where the axis does (as before) dropped the
+    matter that the cone's lower half still crossed: 1.050 and 1.262 then, 0.983 and 0.989 now (measured)."""
+    from slab import box_face_scene, half_space_ao_closed_form
+
+    got = centre_value(render_with("gaussian_cone", box_face_scene(alpha), spp=64, hide_emitters=True))
+    assert got / half_space_ao_closed_form(alpha, 20.0) == pytest.approx(1.0, abs=0.03)

@@ -134,9 +134,10 @@ def test_visibility_is_false_on_inactive_lanes():
     assert not np.array(surf.visible(dr.gather(mi.Ray3f, down, dr.zeros(mi.UInt32, n)), active)).any()
 
 
-def test_a_surface_cone_runs_to_the_box_edge_from_inside_and_across_the_sphere_from_outside():
-    """reach: from inside the unit box, the distance to its face along the axis (as the medium's own cones);
-    from outside, to the far side of the box's bounding sphere, or 0 where the cone misses it."""
+def test_a_surface_cone_runs_across_the_box_bounding_sphere_and_stops_at_the_box_from_inside():
+    """reach: to the far side of the box's bounding sphere, or 0 where the cone misses it; from inside the box
+    the cone itself ends each direction at the box's face (as the medium's own cones), which the cone's
+    transmittance through a box filled to its faces shows: the same with a reach of 5 and one of 50."""
     import mitsuba as mi
 
     from volcone.integrators.gaussian_setup import prepare
@@ -149,10 +150,13 @@ def test_a_surface_cone_runs_to_the_box_edge_from_inside_and_across_the_sphere_f
     p = mi.Point3f([0.1, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, -0.2, -3.0])
     d = mi.Vector3f([1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 1.0])
     got = np.array(surf.reach(p, d, 5.0, mi.Bool(True)))
-    np.testing.assert_allclose(got[:2], [0.4, 0.7], rtol=1e-6)  # inside: to the face x = 0.5, z = 0.5
+    np.testing.assert_allclose(got[:2], [0.1 + R, 0.2 + R], rtol=1e-6)  # inside: the sphere's far side
     assert got[2] == pytest.approx(3.0 + R, rel=1e-6)  # from below, toward the box
     miss = np.array(surf.reach(mi.Point3f(0, 0, -3), mi.Vector3f(1, 0, 0), 5.0, mi.Bool(True)))
     assert miss[0] == 0.0
+    q, x = mi.Point3f(-0.2, 0.0, 0.0), mi.Vector3f(1.0, 0.0, 0.0)  # inside the dense core, toward +x
+    T = [float(surf.cone_T("surface_sun0", q, x, mi.Float(r), mi.Bool(True), None)[0]) for r in (5.0, 50.0, 0.05)]
+    assert T[0] == T[1] and T[2] > T[0] + 0.1, T  # the box's face ends the cone, not the reach
 
 
 def _floor_under_slab(sigma, light, half_angle=5.0, thickness=10.0):
