@@ -131,7 +131,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
     out = {"config": name, "model": cfg.lighting["model"], "res": res, "sampler": cfg.camera["sampler"],
            "ref_spp": ref.meta["spp"], "ref_estimator": ref.meta.get("estimator"),
            "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "ref_downsampled": bool(ref.meta.get("downsampled_from")),
-           "max_optical_depth": _max_optical_depth(sigma_t, world), "grid_bytes": sigma_t.nbytes + albedo.nbytes,
+           "max_optical_depth": max_optical_depth(sigma_t, world), "grid_bytes": sigma_t.nbytes + albedo.nbytes,
            "variants": [], "unbiased": {}, "refused": []}
 
     def errors(img):
@@ -221,7 +221,7 @@ def _refusal(exc) -> str | None:
     return quoted[-1] if quoted else None
 
 
-def _max_optical_depth(sigma_t, world):
+def max_optical_depth(sigma_t, world):
     """The largest optical depth across the medium's box along a grid axis: sigma_t (z, y, x) in 1 / world
     unit, ``world`` the box's (x, y, z) size."""
     return max(float(np.max(sigma_t.sum(axis=a))) * world[2 - a] / sigma_t.shape[a] for a in range(3))
@@ -378,27 +378,24 @@ def plot(rows, path):
 
 
 def add_parser(sub):
-    from ..options import add_resolution, positive_int
+    from ..options import add_resolution, add_results_options, positive_int
 
     s = sub.add_parser("bench", help="equal-error speedup: gaussian_cone against volpath and volpath_grid")
     s.add_argument("configs", nargs="*", help="config names (default: all)")
     add_resolution(s, default=256, square=True)
     s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
                    help="gaussian_cone's spp (default 4 16 64)")
-    s.add_argument("--ref-noise", type=float, default=0.02,
-                   help="the references' relative noise on the object (default 0.02: the committed ones)")
     s.add_argument("--ablations", action="store_true", help="also the knobs of the default preset")
-    s.add_argument("--out", default=str(RESULTS))
-    s.add_argument("--fresh", action="store_true", help="ignore finished configs of an earlier run")
+    add_results_options(s, RESULTS, 0.02, ": the committed ones")
     s.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> int:
     from .. import set_variant
     from ..config import list_configs
+    from ..options import check_ref_noise
 
-    if not 0 < args.ref_noise < 1:
-        raise ValueError(f"--ref-noise={args.ref_noise}; accepted: a relative noise in (0, 1), e.g. 0.02")
+    check_ref_noise(args.ref_noise)
     set_variant(args.variant)
     _, md = run(args.configs or list_configs(), res=args.res, spp_list=sorted(set(args.spp)),
                 ref_noise=args.ref_noise, ablations=args.ablations, out=args.out, resume=not args.fresh)

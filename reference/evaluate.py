@@ -78,30 +78,26 @@ def _fmt(v):
 
 
 def add_parser(sub):
-    from ..options import add_resolution, positive_int
+    from ..options import add_resolution, add_results_options, positive_int
 
     s = sub.add_parser("evaluate", help="every config with gaussian_cone and volpath: times and errors table")
     s.add_argument("configs", nargs="*", help="config names (default: all in configs/)")
     add_resolution(s, default=256, square=True)
     s.add_argument("--spp", type=positive_int, default=16)
     s.add_argument("--ref-spp", type=positive_int, default=65536, help="at most this many reference spp")
-    s.add_argument("--ref-noise", type=float, default=0.02,
-                   help="references' relative noise on the object (default 0.02: the committed references)")
     s.add_argument("--downsample", type=positive_int, default=1)
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
-    s.add_argument("--out", default=str(RESULTS))
-    s.add_argument("--fresh", action="store_true", help="ignore finished configs of an earlier run")
+    add_results_options(s, RESULTS, 0.02, ": the committed references")
     s.set_defaults(func=_cmd)
 
 
 def _cmd(args) -> int:
     from .. import set_variant
-    from ..options import parse_defines as _defines
+    from ..options import check_ref_noise, parse_defines as _defines
     from ..config import list_configs
 
     set_variant(args.variant)
-    if not 0 < args.ref_noise < 1:
-        raise ValueError(f"--ref-noise={args.ref_noise}; accepted: a relative noise in (0, 1), e.g. 0.02")
+    check_ref_noise(args.ref_noise)
     rows = evaluate(args.configs or list_configs(), res=args.res, spp=args.spp, ref_spp=args.ref_spp,
                     ref_noise=args.ref_noise, downsample=args.downsample, params=_defines(args.define), out=args.out,
                     resume=not args.fresh)

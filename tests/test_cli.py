@@ -318,6 +318,7 @@ BAD_ARGS = [
     ["evaluate", "--res", "-5"], ["evaluate", "--spp", "0"], ["evaluate", "--downsample", "0"],
     ["bench", "--res", "0"], ["bench", "--ref-noise", "0"], ["bench", "--spp", "0"],
     ["figures", "--res", "abc"], ["figures", "--spp", "-2"],
+    ["sweep", "no_such_dataset"], ["sweep", "--res", "0"], ["sweep", "--ref-noise", "0"], ["sweep", "--spp", "0"],
     ["doctor", "--no-such-flag"], ["no_such_command"],
 ]
 

@@ -1,4 +1,5 @@
-"""The ``volcone`` command line: render, reference, compare, scene, orbit, doctor, main, evaluate, bench, figures.
+"""The ``volcone`` command line: render, reference, compare, scene, orbit, doctor, main, evaluate, bench, figures,
+sweep.
 
 ``volcone render`` stands in for Mitsuba's ``mitsuba`` program (which cannot load Python plugins) on scenes
 that use volcone's plugins, with the same flags where they exist: ``-m/--mode/--variant`` (anywhere on the
@@ -529,10 +530,12 @@ def build_parser() -> argparse.ArgumentParser:
     from .reference.bench import add_parser as add_bench
     from .reference.evaluate import add_parser as add_eval
     from .reference.paper_figures import add_parser as add_figures
+    from .reference.sweep import add_parser as add_sweep
 
     add_eval(sub)
     add_figures(sub)
     add_bench(sub)
+    add_sweep(sub)
     for sp in sub.choices.values():
         _add_variant(sp)
     return p

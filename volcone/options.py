@@ -100,3 +100,19 @@ def add_resolution(parser, default=None, square=False, help=None) -> None:
     what = "image side in pixels (square)" if square else "image width and height in pixels (one value: square)"
     parser.add_argument("--res", action=_Resolution, square=square, default=default,
                         metavar=("W", "H") if not square else "N", help=help or what)
+
+
+def add_results_options(parser, out, ref_noise: float, ref_help: str, what: str = "configs") -> None:
+    """Add the options of a command that writes a resumable results file: ``--ref-noise`` (the references'
+    relative noise on the object, checked by :func:`check_ref_noise`), ``--out`` and ``--fresh``."""
+    parser.add_argument("--ref-noise", type=float, default=ref_noise,
+                        help=f"the references' relative noise on the object (default {ref_noise}{ref_help})")
+    parser.add_argument("--out", default=str(out))
+    parser.add_argument("--fresh", action="store_true", help=f"ignore finished {what} of an earlier run")
+
+
+def check_ref_noise(value: float) -> float:
+    """``--ref-noise`` as given, if it is a relative noise in (0, 1)."""
+    if not 0 < value < 1:
+        raise ValueError(f"--ref-noise={value}; accepted: a relative noise in (0, 1), e.g. 0.02")
+    return value

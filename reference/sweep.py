@@ -1,0 +1,176 @@
+"""``volcone sweep``: the default preset on scenes that no config describes, against references made here.
+
+The committed configs are the scenes the method was developed on; a user's are not. A sweep draws, from a
+seed, one scene per data set of ``../shared/data`` (by default those no config in ``configs/`` uses): the
+transfer function from the volume's histogram (``[transfer] auto``) scaled so that the largest optical depth
+across the box is one of :data:`DEPTHS` (the moderate densities where volpath is cheapest and cone tracing
+has the least advantage), a camera at a random azimuth, elevation, distance and field of view, the lighting
+models in turn (ao, shadow, both), a random AO half-angle, sun direction and sun size, and split 3 or 7. Each
+scene is rendered by gaussian_cone (the default preset, the configs' ``multijitter`` sampler) at several spp
+and compared with its volpath reference (max_depth=2; ``volpath_grid``, the same expectation), rendered here
+to ``ref_noise`` relative noise on the object and cached.
+
+Per scene and spp it records the relative RMSE on the object corrected for the reference's noise
+(:func:`~.metrics.relative_noise_corrected_rmse_on`) and the mean signed error on the object (the bias, as a
+fraction of the reference's mean there). Writes ``sweep.json`` (resumable per scene) and ``sweep.md``.
+"""
+from __future__ import annotations
+
+import math
+import random
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "sweep"
+#: the largest optical depths across the box that a scene is scaled to (moderate density)
+DEPTHS = (25.0, 40.0, 60.0, 80.0)
+MODELS = ("ao", "shadow", "both")
+
+
+def unused_datasets() -> list[str]:
+    """The catalog's data sets that no config in ``configs/`` uses, in the catalog's order."""
+    from ..config import list_configs, load_config
+    from ..volumes import catalog
+
+    used = {load_config(c).volume["dataset"] for c in list_configs()}
+    return [d for d in catalog() if d not in used]
+
+
+def scene_table(dataset: str, rng: random.Random, model: str, name: str) -> dict:
+    """A config table for ``dataset`` drawn with ``rng`` (transfer function at density scale 1)."""
+    return {"name": name, "description": f"volcone sweep: {dataset}, {model}",
+            "volume": {"dataset": dataset}, "transfer": {"auto": True, "density_scale": 1.0},
+            "camera": {"azimuth": rng.uniform(-180.0, 180.0), "elevation": rng.uniform(-40.0, 60.0),
+                       "distance": rng.uniform(1.8, 3.0), "fov": rng.uniform(30.0, 45.0)},
+            "lighting": {"model": model, "ao_half_angle": rng.choice([15.0, 20.0, 30.0]),
+                         "sun_half_angle": rng.choice([0.5, 1.0, 3.0]),
+                         "sun_direction": [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-1, -0.2)]},
+            "cone": {"split": rng.choice([3, 3, 7])}}
+
+
+def draw_configs(seed: int, datasets) -> list:
+    """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes)."""
+    from ..config import from_dict
+    from ..scene import medium_grids
+    from .bench import max_optical_depth
+
+    rng = random.Random(seed)
+    out = []
+    for i, ds in enumerate(datasets):
+        depth = rng.choice(DEPTHS)
+        table = scene_table(ds, rng, MODELS[i % len(MODELS)], f"{ds}_s{seed}")
+        cfg = from_dict(table, f"sweep seed {seed}")
+        sigma_t, _, world = medium_grids(cfg)
+        od = max_optical_depth(sigma_t, world)
+        if not od > 0:
+            raise ValueError(f"volcone sweep: data set {ds!r}: its default transfer function is empty (largest "
+                             "optical depth 0); accepted: data sets whose histogram gives a visible volume")
+        out.append((cfg.replace(transfer={"density_scale": depth / od}), depth))
+    return out
+
+
+def mean_bias(img, ref, mask) -> float:
+    """The mean signed error on the object as a fraction of the reference's mean there."""
+    return float(np.sum((np.asarray(img) - ref)[mask]) / np.sum(ref[mask]))
+
+
+def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=RESULTS,
+          resume=True, progress=True) -> list[dict]:
+    import mitsuba as mi
+
+    from ..images import atomic_write
+    from ..render import render_timed
+    from ..scene import integrator_dict, load_scene
+    from .groundtruth import object_mask
+    from .harness import default_estimator, reference_for
+    from .metrics import relative_noise_corrected_rmse_on
+    from .results_file import ConfigRows
+
+    datasets = list(datasets or unused_datasets())
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
+    drawn = draw_configs(seed, datasets)
+    results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
+    for cfg, depth in drawn:
+        if cfg.name in results.done:
+            continue
+        ref = reference_for(cfg, resolution=(res, res), max_spp=1 << 18, target_rel_noise=ref_noise,
+                            noise_region="object", estimator=default_estimator(cfg), progress=progress,
+                            use_committed=False)
+        mask = object_mask(ref.mean)
+        scene = load_scene(cfg, spp=1, resolution=(res, res), integrator=None)
+        integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **(params or {})))
+        render_timed(scene, integ, min(spp_list))  # compilation
+        errs = {}
+        for spp in spp_list:
+            t = render_timed(scene, integ, spp, seed=1)
+            errs[str(spp)] = {"rel_rmse": relative_noise_corrected_rmse_on(t.image, ref.mean, ref.stderr, mask),
+                              "bias": mean_bias(t.image, ref.mean, mask), "cpu_s": t.cpu_seconds}
+        li = cfg.lighting
+        row = {"config": cfg.name, "dataset": cfg.volume["dataset"], "model": li["model"], "max_optical_depth": depth,
+               "split": cfg.cone.get("split"), "ao_half_angle": li["ao_half_angle"],
+               "sun_half_angle": li["sun_half_angle"], "camera": {k: cfg.camera[k] for k in
+                                                                  ("azimuth", "elevation", "distance", "fov")},
+               "ref_spp": ref.meta["spp"], "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "errors": errs}
+        results.add(row)
+        if progress:
+            print(f"{cfg.name} ({row['model']}, depth {depth:.0f}): " + ", ".join(
+                f"{s} spp {e['rel_rmse']:.4f} (bias {e['bias']:+.4f})" for s, e in errs.items()), flush=True)
+    rows = [r for r in results.write() if r["config"] in {c.name for c, _ in drawn}]
+    with atomic_write(out / "sweep.md") as tmp:
+        Path(tmp).write_text(format_table(rows, settings))
+    return rows
+
+
+def format_table(rows, settings) -> str:
+    spps = [str(s) for s in settings["spp"]]
+    head = (f"`volcone sweep --seed {settings['seed']} --res {settings['res']}`: gaussian_cone (params "
+            f"{settings['params'] or 'default'}, multijitter) on scenes drawn from seed {settings['seed']}, against "
+            f"references rendered to {settings['ref_noise']} relative noise on the object. Error: relative RMSE on "
+            "the object, corrected for the reference's noise; bias: the mean signed error there.\n\n"
+            "| scene | model | max optical depth | split | AO / sun half-angle | "
+            + " | ".join(f"{s} spp error (bias)" for s in spps) + " |\n|" + "---|" * (5 + len(spps)) + "\n")
+    lines = []
+    for r in rows:
+        cells = [f"{r['errors'][s]['rel_rmse']:.4f} ({r['errors'][s]['bias']:+.4f})" if s in r["errors"] else "-"
+                 for s in spps]
+        lines.append(f"| {r['config']} | {r['model']} | {r['max_optical_depth']:.0f} | {r['split']} | "
+                     f"{r['ao_half_angle']:g} / {r['sun_half_angle']:g} | " + " | ".join(cells) + " |")
+    worst = {s: max((r["errors"][s]["rel_rmse"] for r in rows if s in r["errors"]), default=math.nan) for s in spps}
+    tail = "\nLargest error per spp: " + ", ".join(f"{s} spp {v:.4f}" for s, v in worst.items()) + "\n"
+    return head + "\n".join(lines) + "\n" + tail
+
+
+def add_parser(sub):
+    from ..options import add_results_options, positive_int
+
+    s = sub.add_parser("sweep", help="the default preset on random scenes of unused data sets, against "
+                                     "references rendered here")
+    s.add_argument("datasets", nargs="*", help="data set names (default: those no config uses)")
+    s.add_argument("--seed", type=int, default=1, help="draws the scenes (default 1)")
+    s.add_argument("--res", type=positive_int, default=64, help="square image size (default 64)")
+    s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
+    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    add_results_options(s, RESULTS, 0.012, ", rendered here", what="scenes")
+    s.set_defaults(func=_cmd)
+
+
+def _cmd(args) -> int:
+    from .. import set_variant
+    from ..options import check_ref_noise, parse_defines
+    from ..volumes import catalog
+
+    set_variant(args.variant)
+    check_ref_noise(args.ref_noise)
+    known = catalog()
+    bad = [d for d in args.datasets if d not in known]
+    if bad:
+        raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
+    params = parse_defines(args.define)
+    rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, args.out,
+                 resume=not args.fresh)
+    print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
+                              "params": params}))
+    return 0
