@@ -12,7 +12,8 @@ to ``ref_noise`` relative noise on the object and cached.
 
 Per scene and spp it records the relative RMSE on the object corrected for the reference's noise
 (:func:`~.metrics.relative_noise_corrected_rmse_on`) and the mean signed error on the object (the bias, as a
-fraction of the reference's mean there). Writes ``sweep.json`` (resumable per scene) and ``sweep.md``.
+fraction of the reference's mean there). Writes ``sweep.json`` (resumable per scene) and ``sweep.md`` under
+``reference/results/sweep/seed<seed>/``.
 """
 from __future__ import annotations
 
@@ -75,8 +76,10 @@ def mean_bias(img, ref, mask) -> float:
     return float(np.sum((np.asarray(img) - ref)[mask]) / np.sum(ref[mask]))
 
 
-def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=RESULTS,
+def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
           resume=True, progress=True) -> list[dict]:
+    """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
+    defaults to ``reference/results/sweep/seed<seed>``. Returns the rows of these scenes."""
     import mitsuba as mi
 
     from ..images import atomic_write
@@ -88,7 +91,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    out = Path(out)
+    out = Path(out) if out is not None else RESULTS / f"seed{seed}"
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
     drawn = draw_configs(seed, datasets)
@@ -153,7 +156,7 @@ def add_parser(sub):
     s.add_argument("--res", type=positive_int, default=64, help="square image size (default 64)")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
-    add_results_options(s, RESULTS, 0.012, ", rendered here", what="scenes")
+    add_results_options(s, None, 0.012, ", rendered here", what="scenes")
     s.set_defaults(func=_cmd)
 
 
@@ -169,7 +172,8 @@ def _cmd(args) -> int:
     if bad:
         raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
     params = parse_defines(args.define)
-    rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, args.out,
+    out = Path(args.out) if args.out else RESULTS / f"seed{args.seed}"
+    rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, out,
                  resume=not args.fresh)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
                               "params": params}))

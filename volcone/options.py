@@ -107,7 +107,7 @@ def add_results_options(parser, out, ref_noise: float, ref_help: str, what: str 
     relative noise on the object, checked by :func:`check_ref_noise`), ``--out`` and ``--fresh``."""
     parser.add_argument("--ref-noise", type=float, default=ref_noise,
                         help=f"the references' relative noise on the object (default {ref_noise}{ref_help})")
-    parser.add_argument("--out", default=str(out))
+    parser.add_argument("--out", default=None if out is None else str(out))
     parser.add_argument("--fresh", action="store_true", help=f"ignore finished {what} of an earlier run")
 
 
