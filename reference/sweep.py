@@ -5,8 +5,9 @@ seed, one scene per data set of ``../shared/data`` (by default those no config i
 transfer function from the volume's histogram (``[transfer] auto``) scaled so that the largest optical depth
 across the box is one of :data:`DEPTHS` (the moderate densities where volpath is cheapest and cone tracing
 has the least advantage), a camera at a random azimuth, elevation, distance and field of view, the lighting
-models in turn (ao, shadow, both), a random AO half-angle, sun direction and sun size, and split 3 or 7. Each
-scene is rendered by gaussian_cone (the default preset, the configs' ``multijitter`` sampler) at several spp
+models in turn (ao, shadow, both; one further on per seed), a random AO half-angle, sun direction and sun
+size, and split 3 or 7. Each scene is rendered by gaussian_cone (the default preset, the configs'
+``multijitter`` sampler) at several spp
 and compared with its volpath reference (max_depth=2; ``volpath_grid``, the same expectation), rendered here
 to ``ref_noise`` relative noise on the object and cached.
 
@@ -60,7 +61,7 @@ def draw_configs(seed: int, datasets) -> list:
     out = []
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
-        table = scene_table(ds, rng, MODELS[i % len(MODELS)], f"{ds}_s{seed}")
+        table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_s{seed}")  # each seed its pairs
         cfg = from_dict(table, f"sweep seed {seed}")
         sigma_t, _, world = medium_grids(cfg)
         od = max_optical_depth(sigma_t, world)

@@ -24,7 +24,8 @@ def test_a_seed_draws_the_same_scenes_each_scaled_to_its_optical_depth():
     a, b, c = draw_configs(7, sets), draw_configs(7, sets), draw_configs(8, sets)
     assert [x.to_dict() for x, _ in a] == [x.to_dict() for x, _ in b]
     assert [x.to_dict() for x, _ in a] != [x.to_dict() for x, _ in c]
-    assert [x.lighting["model"] for x, _ in a] == list(MODELS)
+    assert [x.lighting["model"] for x, _ in a] == [MODELS[(i + 7) % 3] for i in range(3)]
+    assert [x.lighting["model"] for x, _ in c] != [x.lighting["model"] for x, _ in a]  # each seed its own pairs
     for cfg, depth in a:
         assert depth in DEPTHS
         sigma_t, _, world = medium_grids(cfg)
