@@ -93,8 +93,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - r_sigma
        - |float|
        - Level threshold of the sample table, r_c = r_sigma sigma (METHOD 1.6): a sample's Gaussian width
-         sigma is at least r / r_sigma for a (sub-)cone radius r. The paper: 2; 4 keeps every Gaussian's
-         2 sigma support inside its cone. (Default: preset's)
+         sigma is at least r / r_sigma for a (sub-)cone radius r, in [0.5, 32]. The paper: 2; 4 keeps every
+         Gaussian's 2 sigma support inside its cone; the default's 16 makes them thin. 32 for wide AO cones
+         over sparse thin matter (vessels), which thicker Gaussians darken: 1.2x the time there, 1.1-1.5x on
+         the configs for no gain (README, table of ideas). (Default: preset's)
      * - sky_r_sigma
        - |float|
        - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis

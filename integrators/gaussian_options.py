@@ -131,7 +131,7 @@ _READERS = {
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
     "amplitude": ("choice", dict(allowed=("paper", "unit"))),
-    "r_sigma": ("float", dict(lo=0.5, hi=16.0)),
+    "r_sigma": ("float", dict(lo=0.5, hi=32.0)),
     "sample_spacing": ("float", dict(lo=0.5, hi=8.0)),
     "sky_r_sigma": ("float", dict(lo=0.5, hi=16.0)),
     "initial_step": ("float", dict(lo=0.0, hi=1e4)),

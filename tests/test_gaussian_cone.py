@@ -89,6 +89,7 @@ def test_refuses_scene_without_medium():
 @pytest.mark.parametrize("params,word", [({"split": 2}, "split"), ({"preset": "fast"}, "preset"),
                                          ({"step_size": -1.0}, "step_size"), ({"shading": "x"}, "shading"),
                                          ({"shading_points": -1}, "shading_points"), ({"r_sigma": 0.1}, "r_sigma"),
+                                         ({"r_sigma": 40.0}, "r_sigma"),
                                          ({"near_min": -1.0}, "near_min"), ({"shading_points": 2.5}, "shading_points"),
                                          ({"sample_spacing": 0.1}, "sample_spacing"),
                                          ({"sample_spacing": 100.0}, "sample_spacing")])
