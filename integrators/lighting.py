@@ -11,8 +11,9 @@ holds l_s and P_s, its radiance integrated over its solid angle). The integrator
 transmittance T, which they pass in as a callback ``cone_T(kind, p, axis, half_angle_deg, max_dist, active)``,
 ``kind`` being ``"ao"``, ``"sphere"`` or ``"sun<i>"`` and ``max_dist`` the cone's length, the occlusion or
 shadow distance (the callback ends the cone at the medium's box: gaussian_cone each sub-cone where its own
-direction leaves it); pbrt-v4's majorant march with its callback is the model. Cones are only traced where they can matter: none of length 0 (the light is then unoccluded), none
-toward a sun where the phase function is zero.
+direction leaves it); pbrt-v4's majorant march with its callback is the model. Cones are only traced where
+they can matter: none of length 0 (the light is then unoccluded), none toward a sun where the phase
+function is zero.
 """
 from __future__ import annotations
 
