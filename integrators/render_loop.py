@@ -140,7 +140,7 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
     ray.scale_differential(dr.rsqrt(mi.Float(spp)))
 
-    L, valid, aovs = integrator.sample(scene, sampler, ray, None, mi.Bool(True),
+    L, valid, aovs = integrator.sample(scene, sampler, ray, sensor.get_medium(), mi.Bool(True),
                                        strata=PixelStrata(pixel, s, spp, int(seed)))
     block = film.create_block()
     block.set_coalesce(block.coalesce() and spp >= 4)

@@ -160,8 +160,40 @@ def test_a_sun_at_the_edge_of_a_cone_phase_lobe_is_averaged_over_its_disk(zenith
 
     expected = _sun_in_lobe(zenith, 0.02, 10.0, 15.0, 3.0) / _sun_in_lobe(0.0, 0.02, 10.0, 15.0, 3.0)
     got = radiance(zenith) / radiance(0.0)
-    print(f"\nsun {zenith} deg from a 15 degree lobe's axis: {got:.3f} of the sun at its centre, expected {expected:.3f}")
+    print(f"\nsun {zenith} deg from a 15 degree lobe's axis: {got:.3f} of the sun at its centre, "
+          f"expected {expected:.3f}")
     assert got == pytest.approx(expected, abs=0.03)
+
+
+@pytest.mark.parametrize("sensor_in_medium", [False, True])
+def test_a_camera_inside_the_box_follows_mitsubas_sensor_medium(sensor_in_medium):
+    """A camera inside the medium's cube: without a ``medium`` on the sensor its rays leave the cube through
+    a face and volpath sees nothing of the medium (Mitsuba's convention), so gaussian_cone renders nothing
+    either; with the medium on the sensor both see it, and agree (AO model, a moderately dense cube)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    g = np.full((16, 16, 16, 1), 2.0, np.float32)
+    med = {"type": "heterogeneous", "albedo": 0.8, "phase": {"type": "cone_phase", "half_angle": 20.0},
+           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
+                       "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}}
+    sensor = {"type": "perspective", "fov": 60,
+              "to_world": T().look_at(origin=[0.2, -0.5, 0.1], target=[0, 1, 0], up=[0, 0, 1]),
+              "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    if sensor_in_medium:
+        sensor["medium"] = {"type": "ref", "id": "fog"}
+    scene = mi.load_dict({"type": "scene", "fog": med, "sensor": sensor,
+                          "sky": {"type": "constant", "radiance": 1.0},
+                          "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
+    gc = render_with("gaussian_cone", scene, spp=64, hide_emitters=True)
+    vp = render_with(VOLPATH, scene, spp=1024, max_depth=2, hide_emitters=True)
+    if not sensor_in_medium:
+        assert vp.max() == 0 and gc.max() == 0
+    else:
+        assert vp.mean() > 0.05
+        print(f"\ncamera in the medium: gaussian_cone {gc.mean():.4f}, volpath {vp.mean():.4f}")
+        assert gc.mean() == pytest.approx(vp.mean(), rel=0.05)
 
 
 @pytest.mark.parametrize("split,tol", [(3, 0.05), (7, 0.02)])
