@@ -317,12 +317,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         ray = mi.Ray3f(ray)
         if surf is not None:
             si = surf.first_hit(ray, active)
-        active, t0, t1 = box_span(b.lighting.box, ray, active)
-        # Mitsuba's convention: a ray that starts inside the box sees the medium only if the sensor is in it
-        # (its ``medium``, which the render loop passes); else it leaves the cube through a face, and volpath
-        # sees nothing of the medium along it
-        in_medium = mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
-        active &= in_medium | ~b.lighting.box.bbox().contains(ray.o)
+        active, t0, t1 = box_span(b.lighting.box, ray, active, medium)  # Mitsuba's sensor medium
         if surf is not None:  # the primary march ends at the first surface
             t1 = dr.minimum(t1, si.t)
         if o.shading == "sampled":

@@ -41,11 +41,25 @@ def shorten(seg, kappa, sigma_t):
     return dr.minimum(seg, kappa / dr.maximum(sigma_t, 1e-30))
 
 
-def box_span(box, ray, active):
-    """(active, t0, t1): where the ray is inside the box (t0 >= 0)."""
+#: box_span's ``medium`` when the caller does not say which medium its rays start in
+UNSAID = object()
+
+
+def box_span(box, ray, active, medium=UNSAID):
+    """(active, t0, t1): where the ray is inside the box (t0 >= 0).
+
+    ``medium``: the medium the ray starts in, as Mitsuba's render loop passes it to ``sample`` (the
+    sensor's; None or a null pointer for none). A ray that starts inside the box then sees the medium only
+    if it starts in one: Mitsuba's convention, by which volpath sees nothing of a cube's interior from a
+    sensor inside it without a ``medium`` (its rays leave the cube through a face). Not given: every ray
+    inside the box sees the medium from its origin."""
     hit, t0, t1 = box.bbox().ray_intersect(ray)
+    active = mi.Bool(active) & hit
+    if medium is not UNSAID:
+        in_medium = mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
+        active &= in_medium | (t0 >= 0)
     t0 = dr.maximum(t0, 0.0)
-    return mi.Bool(active) & hit & (t1 > t0), t0, t1
+    return active & (t1 > t0), t0, t1
 
 
 #: Where a primary step is shaded: its centre (the paper), the expected scattering depth inside it with the
@@ -327,5 +341,5 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     return L, T_tot
 
 
-__all__ = ["SHADE_AT", "leap", "skip_unless", "shorten", "box_span", "march_steps", "primary_radiance", "read_march_params",
-           "optical_depth", "march_quantiles"]
+__all__ = ["SHADE_AT", "UNSAID", "leap", "skip_unless", "shorten", "box_span", "march_steps", "primary_radiance",
+           "read_march_params", "optical_depth", "march_quantiles"]
