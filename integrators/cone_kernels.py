@@ -215,7 +215,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
 
     def near_depth(d):
         """The near field along d, to the box edge or the cone's length."""
-        dist = dr.minimum(pyr.box.exit_distance(p, d), opaque(t.length))
+        dist = pyr.box.ray_length(p, d, opaque(t.length))
         return near_field_depth(medium, p, d, t, dist, active, kappa, occ, pyr.box if outside else None)
 
     inside = mi.Bool(True) if not outside else pyr.box.bbox().contains(p)
@@ -225,7 +225,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         Each sub-cone ends where its own direction leaves the box: ending them all where the axis does
         drops the matter that the cone still covers beyond it, at a box face that cuts through the
         volume (a CT scan; scratch, an unseen stent scene, AO: 0.040 -> 0.008 relative RMSE)."""
-        return dr.select(inside, dr.minimum(max_dist, pyr.box.exit_distance(p, d)), max_dist)
+        return dr.select(inside, pyr.box.ray_length(p, d, max_dist), max_dist)
 
     def run(j0, j1, dirs, acc, last, prev):
         j_end = dr.opaque(mi.UInt32, j1)

@@ -155,7 +155,7 @@ class ConeMCIntegrator(VolconeIntegrator):
             def ao_ray(k, sampler):
                 disk = mi.warp.square_to_uniform_disk_concentric(sampler.next_2d(active)) * sin_a
                 d = frame.to_world(mi.Vector3f(disk.x, disk.y, dr.safe_sqrt(1 - dr.squared_norm(disk))))
-                T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_ao), active)
+                T = self._transmittance(b, sampler, p, d, b.box.ray_length(p, d, b.L_ao), active)
                 return (cone_w / N) * b.env_radiance(d, active) * T
 
             S += self._rays(N, active, sampler, ao_ray)
@@ -177,7 +177,7 @@ class ConeMCIntegrator(VolconeIntegrator):
                 if cone_w > 0:
                     pv = dr.maximum(pv - dr.select(z > cos_a, z * lobe_norm, 0.0), 0.0)
                 lit = active & (dr.max(pv) > 0)
-                T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_ao), lit)
+                T = self._transmittance(b, sampler, p, d, b.box.ray_length(p, d, b.L_ao), lit)
                 return dr.select(lit, (4 * math.pi / n_tot) * pv * b.env_radiance(d, lit) * T, 0.0)
 
             S += self._rays(n_tot, active, sampler, sphere_ray)
@@ -198,7 +198,7 @@ class ConeMCIntegrator(VolconeIntegrator):
                         d = sun_frame.to_world(mi.warp.square_to_uniform_cone(sampler.next_2d(active), cos_s))
                     pv = phase_value(b.medium, p, wi, d, active)
                     lit = active & (dr.max(pv) > 0)
-                    T = self._transmittance(b, sampler, p, d, dr.minimum(b.box.exit_distance(p, d), b.L_sh), lit)
+                    T = self._transmittance(b, sampler, p, d, b.box.ray_length(p, d, b.L_sh), lit)
                     return dr.select(lit, (1.0 / n) * power * pv * T, 0.0)
 
                 S += self._rays(n, active, sampler, sun_ray)

@@ -35,6 +35,10 @@ class Box:
         _, _, t1 = self.bbox().ray_intersect(mi.Ray3f(p, d))
         return dr.maximum(t1, 0.0)
 
+    def ray_length(self, p, d, length):
+        """``length`` (world) along d from p, or less where d leaves the box first."""
+        return dr.minimum(length, self.exit_distance(p, d))
+
 
 def coefficients(medium, p, active):
     """(sigma_s (Spectrum), sigma_t (Float, first channel)) of the medium at world points p, per world unit.

@@ -333,7 +333,7 @@ class SATIntegrator(VolconeIntegrator):
         def cone_T(kind, p, axis, half_angle_deg, max_dist, active):
             if kind in ("ao", "sphere"):
                 return T_ao
-            dist = dr.minimum(max_dist, b.box.exit_distance(p, axis))  # to where the axis leaves the box
+            dist = b.box.ray_length(p, axis, max_dist)  # to where the axis leaves the box
             return dr.exp(-self._shadow_optical_depth(b, b.cuboids[int(kind[3:])], p, dist, active))
 
         return b.inscattered(p, wi, active, cone_T)

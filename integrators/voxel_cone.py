@@ -280,8 +280,7 @@ class VoxelConeIntegrator(VolconeIntegrator):
 
         def inscattered(p, wi, lit, _sampler):
             def cone_T(_kind, p, axis, half_angle_deg, max_dist, active):  # to where the axis leaves the box
-                return self._cone_T(b, p, axis, half_angle_deg, dr.minimum(max_dist, b.box.exit_distance(p, axis)),
-                                    active)
+                return self._cone_T(b, p, axis, half_angle_deg, b.box.ray_length(p, axis, max_dist), active)
             return b.inscattered(p, wi, lit, cone_T)
 
         L = primary_radiance(b, sampler, ray, active, inscattered, step=self.step_size * b.voxel,
