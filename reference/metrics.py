@@ -29,7 +29,8 @@ import numpy as np
 from volcone.images import LUMINANCE_WEIGHTS, as_rgb, srgb_encode
 
 __all__ = ["rmse", "relative_rmse", "psnr", "ssim", "flip", "flip_map", "ciede2000", "noise_corrected_rmse",
-           "relative_noise_corrected_rmse", "relative_error_map", "all_metrics"]
+           "relative_noise_corrected_rmse", "relative_noise_corrected_rmse_on", "relative_bias_on",
+           "relative_error_map", "all_metrics"]
 
 SSIM_SIGMA = 1.5
 SSIM_TRUNCATE = 3.5  # radius int(3.5 * 1.5 + 0.5) = 5 px -> 11 x 11 window, as Wang et al.
@@ -174,16 +175,30 @@ def relative_noise_corrected_rmse(a: Any, ref: Any, ref_stderr: Any) -> float:
     return noise_corrected_rmse(a, ref, ref_stderr) / _mean_ref(_pair(a, ref)[1])
 
 
+def _mask(where: str, mask: Any, r: np.ndarray) -> np.ndarray:
+    """``mask`` as an (h, w) bool array over the image ``r`` with at least one pixel set, else ValueError."""
+    m = np.asarray(mask, bool)
+    if m.shape != r.shape[:2] or not m.any():
+        raise ValueError(f"{where}: mask of shape {m.shape} with {int(m.sum())} pixels "
+                         f"set; accepted: an (h, w) = {r.shape[:2]} bool array with at least one")
+    return m
+
+
 def relative_noise_corrected_rmse_on(a: Any, ref: Any, ref_stderr: Any, mask: Any) -> float:
     """:func:`relative_noise_corrected_rmse` over the pixels where the (h, w) bool ``mask`` is true (the
     object, say), relative to the mean of the reference there."""
     x, r = _pair(a, ref)
     s = _stderr_like(ref_stderr, r)
-    m = np.asarray(mask, bool)
-    if m.shape != r.shape[:2] or not m.any():
-        raise ValueError(f"relative_noise_corrected_rmse_on: mask of shape {m.shape} with {int(m.sum())} pixels "
-                         f"set; accepted: an (h, w) = {r.shape[:2]} bool array with at least one")
+    m = _mask("relative_noise_corrected_rmse_on", mask, r)
     return noise_corrected_rmse(x[m][None], r[m][None], s[m][None]) / _mean_ref(r[m])
+
+
+def relative_bias_on(a: Any, ref: Any, mask: Any) -> float:
+    """The mean signed error a - ref over the pixels where ``mask`` is true, relative to the mean of the
+    reference there (the bias on the object, say)."""
+    x, r = _pair(a, ref)
+    m = _mask("relative_bias_on", mask, r)
+    return float(np.sum(x[m] - r[m]) / np.sum(r[m]))
 
 
 def relative_error_map(a: Any, ref: Any) -> np.ndarray:

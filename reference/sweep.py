@@ -13,7 +13,7 @@ to ``ref_noise`` relative noise on the object and cached.
 
 Per scene and spp it records the relative RMSE on the object corrected for the reference's noise
 (:func:`~.metrics.relative_noise_corrected_rmse_on`) and the mean signed error on the object (the bias, as a
-fraction of the reference's mean there). Writes ``sweep.json`` (resumable per scene) and ``sweep.md`` under
+fraction of the reference's mean there: :func:`~.metrics.relative_bias_on`). Writes ``sweep.json`` (resumable per scene) and ``sweep.md`` under
 ``reference/results/sweep/seed<seed>/``.
 """
 from __future__ import annotations
@@ -22,7 +22,6 @@ import math
 import random
 from pathlib import Path
 
-import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sweep"
 #: the largest optical depths across the box that a scene is scaled to (moderate density)
@@ -72,11 +71,6 @@ def draw_configs(seed: int, datasets) -> list:
     return out
 
 
-def mean_bias(img, ref, mask) -> float:
-    """The mean signed error on the object as a fraction of the reference's mean there."""
-    return float(np.sum((np.asarray(img) - ref)[mask]) / np.sum(ref[mask]))
-
-
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
           resume=True, progress=True) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
@@ -88,7 +82,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from ..scene import integrator_dict, load_scene
     from .groundtruth import object_mask
     from .harness import default_estimator, reference_for
-    from .metrics import relative_noise_corrected_rmse_on
+    from .metrics import relative_bias_on, relative_noise_corrected_rmse_on
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
@@ -111,7 +105,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
         for spp in spp_list:
             t = render_timed(scene, integ, spp, seed=1)
             errs[str(spp)] = {"rel_rmse": relative_noise_corrected_rmse_on(t.image, ref.mean, ref.stderr, mask),
-                              "bias": mean_bias(t.image, ref.mean, mask), "cpu_s": t.cpu_seconds}
+                              "bias": relative_bias_on(t.image, ref.mean, mask), "cpu_s": t.cpu_seconds}
         li = cfg.lighting
         row = {"config": cfg.name, "dataset": cfg.volume["dataset"], "model": li["model"], "max_optical_depth": depth,
                "split": cfg.cone.get("split"), "ao_half_angle": li["ao_half_angle"],

@@ -176,3 +176,13 @@ def test_bad_input_raises_value_error():
         M.relative_rmse(np.ones((2, 2, 3)), np.zeros((2, 2, 3)))
     with pytest.raises(ValueError, match="ref_stderr"):
         M.noise_corrected_rmse(np.ones((2, 2, 3)), np.ones((2, 2, 3)), np.ones((3, 2, 3)))
+
+
+def test_relative_bias_on_is_the_signed_error_over_the_reference_mean_on_the_object():
+    ref = np.ones((4, 4, 3))
+    mask = np.zeros((4, 4), bool)
+    mask[:2] = True
+    img = ref.copy()
+    img[:2] *= 0.9
+    img[2:] = 5.0  # off the object: not counted
+    assert M.relative_bias_on(img, ref, mask) == pytest.approx(-0.1)

@@ -1,7 +1,6 @@
 """volcone sweep: scenes drawn from a seed on the unused data sets, scaled to their optical depth; resumable."""
 import math
 
-import numpy as np
 import pytest
 
 
@@ -48,14 +47,3 @@ def test_a_sweep_writes_its_rows_and_resumes_without_rendering_again(tmp_path, m
     again = sweep(3, ["marschner_lobb"], res=8, spp_list=(4,), ref_noise=0.2, out=tmp_path, progress=False)
     assert again == rows
 
-
-def test_mean_bias_is_the_signed_error_over_the_reference_mean_on_the_object():
-    from volcone.reference.sweep import mean_bias
-
-    ref = np.ones((4, 4, 3))
-    mask = np.zeros((4, 4), bool)
-    mask[:2] = True
-    img = ref.copy()
-    img[:2] *= 0.9
-    img[2:] = 5.0  # off the object: not counted
-    assert mean_bias(img, ref, mask) == pytest.approx(-0.1)
