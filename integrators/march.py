@@ -85,7 +85,8 @@ def march_steps(medium, ray, t0, t1, active, sampler, inscattered, *, step: floa
     lights a point drawn from that step's scattering density sigma(t) T(t), with the albedo there: in dense
     media the scattering point then stays near the material's front, where a constant-extinction step
     misplaces it (measured: +15 % on a coarse opaque volume at 0.5 voxel steps).
-    Returns (L (Color3f), T (Float): the transmittance from t0 to where the march stopped).
+    Returns (L (Color3f), T (Float): the transmittance of [t0, t1], 0 where the march stopped at the
+    termination before t1: what lies behind is then hidden, as the light scattered there is left out).
     """
     h = opaque(step)
     h_min = opaque(1e-3 * step)
@@ -148,9 +149,9 @@ def march_steps(medium, ray, t0, t1, active, sampler, inscattered, *, step: floa
     first = t0 + sampler.next_1d(active) * h
     sig0 = extinction(medium, ray(t0), active) if sampled else mi.Float(0.0)
     state = (mi.Float(t0), first, sig0, mi.Float(1.0), mi.Color3f(0.0), sampler)
-    _, _, _, T, L, _ = dr.while_loop(state, cond, body, labels=("a", "grid", "sig_a", "T", "L", "sampler"),
+    a, _, _, T, L, _ = dr.while_loop(state, cond, body, labels=("a", "grid", "sig_a", "T", "L", "sampler"),
                                      label="primary")
-    return L, T
+    return L, dr.select(a < t1, 0.0, T)  # the rest of a terminated ray is unknown, at most the termination
 
 
 def primary_radiance(lighting, sampler, ray, active, inscattered, *, step, termination, shade_at="centre",
@@ -306,10 +307,15 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
     one stopped, or from the first march's last checkpoint below it (:data:`QUANTILE_CHECKPOINTS`): the same
     steps, so the same points, for about 1 / (QUANTILE_CHECKPOINTS + 1) of a march per point instead of the
     stretch from the previous point. ``inscattered(p, wi, active, k)`` is the radiance scattered toward wi
-    per unit albedo at the k-th point. Returns (L (Color3f), T_tot (Float))."""
+    per unit albedo at the k-th point. Returns (L (Color3f), T (Float)): T the transmittance of [t0, t1] for
+    what lies behind the ray's span (a background, a surface), 0 where the march stopped at the
+    termination: there the rest of the ray is unknown, and e^{-tau} at the stop, the termination itself, lit
+    the background behind a dense volume by that fraction (an unseen scene, AO, its background seen: +1.5 %
+    on the whole image)."""
     tau_max = -math.log(max(termination, 1e-12))
     march = dict(step=step, tau_max=tau_max, kappa=kappa, occ=occ, majorant_step=majorant_step)
-    _, tau_tot, _, _, cps = optical_depth(medium, ray, t0, t1, active, checkpoints=QUANTILE_CHECKPOINTS, **march)
+    t_end, tau_tot, _, _, cps = optical_depth(medium, ray, t0, t1, active, checkpoints=QUANTILE_CHECKPOINTS,
+                                              **march)
     T_tot = dr.exp(-tau_tot)
     opacity = 1 - T_tot
     # K = ceil(n_points * opacity) points, at least 1: a ray through thin matter contributes little, and its
@@ -338,7 +344,7 @@ def march_quantiles(medium, ray, t0, t1, active, xi, inscattered, *, n_points: i
 
     state = (mi.UInt32(0), mi.Float(t0), mi.Float(0.0), mi.Color3f(0.0))
     _, _, _, L = dr.while_loop(state, cond, body, labels=("k", "t", "tau", "L"), label="shading_points")
-    return L, T_tot
+    return L, dr.select((tau_tot >= opaque(tau_max)) & (t_end < t1), 0.0, T_tot)
 
 
 __all__ = ["SHADE_AT", "UNSAID", "leap", "skip_unless", "shorten", "box_span", "march_steps", "primary_radiance",

@@ -81,6 +81,30 @@ def test_quantile_points_in_proportion_to_the_rays_opacity():
             assert np.array(L)[0, 0] == pytest.approx(want, rel=1e-5), (sigma, k_max, first_only)
 
 
+@pytest.mark.parametrize("march", ["quantiles", "steps"])
+def test_a_ray_stopped_at_the_termination_hides_what_lies_behind_it(march):
+    """The transmittance a march returns is that of the whole span for the background or a surface behind
+    it: e^{-tau} where the ray got through, 0 where the march stopped at the termination (its rest
+    unknown). e^{-tau} at the stop, the termination itself, lit the background through a dense volume."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators import march as M
+
+    ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(0, 0, 1))
+    for sigma, want in ((1.0, math.exp(-2.0)), (10.0, 0.0)):  # tau 2 through, tau 20 past the termination
+        if march == "quantiles":
+            _, T = M.march_quantiles(_medium(sigma), ray, mi.Float(0.0), mi.Float(2.0), mi.Bool(True),
+                                     mi.Float(0.37), lambda p, wi, lit, k: mi.Color3f(1.0), n_points=2, step=0.05,
+                                     termination=0.01)
+        else:
+            _, T = M.march_steps(_medium(sigma), ray, mi.Float(0.0), mi.Float(2.0), mi.Bool(True),
+                                 mi.load_dict({"type": "independent"}).clone(),
+                                 lambda p, wi, lit, s: mi.Color3f(1.0), step=0.01, termination=0.01)
+        dr.eval(T)
+        assert float(T[0]) == pytest.approx(want, rel=1e-3, abs=1e-7), (march, sigma)
+
+
 def _grid_medium(grid):
     """A heterogeneous medium on the unit cube with extinction ``grid`` (z, y, x), albedo 0.5."""
     import mitsuba as mi
