@@ -210,7 +210,7 @@ class ConeMCIntegrator(VolconeIntegrator):
         b = self._prepare(scene)
         L = primary_radiance(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit, smp),
                              step=self.step_size * b.voxel, termination=self.termination, shade_at=self.shade_at,
-                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters)
+                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters, medium=medium)
         return L, mi.Bool(True), []
 
 

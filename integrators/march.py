@@ -155,11 +155,12 @@ def march_steps(medium, ray, t0, t1, active, sampler, inscattered, *, step: floa
 
 
 def primary_radiance(lighting, sampler, ray, active, inscattered, *, step, termination, shade_at="centre",
-                     max_step_depth=math.inf, hide_emitters=False, occ=None):
+                     max_step_depth=math.inf, hide_emitters=False, occ=None, medium=UNSAID):
     """The radiance of a camera ray: :func:`march_steps` through the lighting's box, plus the environment
-    seen through it unless ``hide_emitters``. Returns Color3f."""
+    seen through it unless ``hide_emitters``; ``medium``: the one the ray starts in (:func:`box_span`).
+    Returns Color3f."""
     ray = mi.Ray3f(ray)
-    active, t0, t1 = box_span(lighting.box, ray, active)
+    active, t0, t1 = box_span(lighting.box, ray, active, medium)
     L, T = march_steps(lighting.medium, ray, t0, t1, active, sampler, inscattered, step=step,
                        termination=termination, shade_at=shade_at, max_step_depth=max_step_depth, occ=occ)
     if lighting.env is not None and not hide_emitters:

@@ -344,7 +344,7 @@ class SATIntegrator(VolconeIntegrator):
         b = self._prepare(scene)
         L = primary_radiance(b, sampler, ray, active, lambda p, wi, lit, smp: self._inscattered(b, p, wi, lit),
                              step=self.step_size * b.voxel, termination=self.termination, shade_at=self.shade_at,
-                             hide_emitters=self.hide_emitters)
+                             hide_emitters=self.hide_emitters, medium=medium)
         return L, mi.Bool(True), []
 
 

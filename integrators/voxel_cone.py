@@ -285,7 +285,7 @@ class VoxelConeIntegrator(VolconeIntegrator):
 
         L = primary_radiance(b, sampler, ray, active, inscattered, step=self.step_size * b.voxel,
                              termination=self.termination, shade_at=self.shade_at,
-                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters)
+                             max_step_depth=self.max_step_depth, hide_emitters=self.hide_emitters, medium=medium)
         return L, mi.Bool(True), []
 
 

@@ -45,3 +45,24 @@ def config_scene(config, res=16, **tables):
 
     cfg = load_config(config) if isinstance(config, str) else config
     return load_scene(cfg.replace(**tables) if tables else cfg, resolution=(res, res), integrator=None)
+
+
+def camera_inside_scene(sensor_in_medium: bool):
+    """A camera inside a moderately dense cube of fog (AO model: a cone_phase lobe, a constant sky), with the
+    fog as the sensor's ``medium`` or without one (Mitsuba's rays then leave the cube through a face)."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4f
+    g = np.full((16, 16, 16, 1), 2.0, np.float32)
+    med = {"type": "heterogeneous", "albedo": 0.8, "phase": {"type": "cone_phase", "half_angle": 20.0},
+           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
+                       "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}}
+    sensor = {"type": "perspective", "fov": 60,
+              "to_world": T().look_at(origin=[0.2, -0.5, 0.1], target=[0, 1, 0], up=[0, 0, 1]),
+              "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}},
+              "sampler": {"type": "independent", "sample_count": 1}}
+    if sensor_in_medium:
+        sensor["medium"] = {"type": "ref", "id": "fog"}
+    return mi.load_dict({"type": "scene", "fog": med, "sensor": sensor,
+                         "sky": {"type": "constant", "radiance": 1.0},
+                         "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})

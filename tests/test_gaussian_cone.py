@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
-from helpers import VOLPATH, config_scene, error_chain as _chain, render_with
+from helpers import VOLPATH, camera_inside_scene, config_scene, error_chain as _chain, render_with
 
 PRESETS = ("paper", "improved", "sampled", "accurate")
 
@@ -170,22 +170,7 @@ def test_a_camera_inside_the_box_follows_mitsubas_sensor_medium(sensor_in_medium
     """A camera inside the medium's cube: without a ``medium`` on the sensor its rays leave the cube through
     a face and volpath sees nothing of the medium (Mitsuba's convention), so gaussian_cone renders nothing
     either; with the medium on the sensor both see it, and agree (AO model, a moderately dense cube)."""
-    import mitsuba as mi
-
-    T = mi.ScalarTransform4f
-    g = np.full((16, 16, 16, 1), 2.0, np.float32)
-    med = {"type": "heterogeneous", "albedo": 0.8, "phase": {"type": "cone_phase", "half_angle": 20.0},
-           "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
-                       "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}}
-    sensor = {"type": "perspective", "fov": 60,
-              "to_world": T().look_at(origin=[0.2, -0.5, 0.1], target=[0, 1, 0], up=[0, 0, 1]),
-              "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}},
-              "sampler": {"type": "independent", "sample_count": 1}}
-    if sensor_in_medium:
-        sensor["medium"] = {"type": "ref", "id": "fog"}
-    scene = mi.load_dict({"type": "scene", "fog": med, "sensor": sensor,
-                          "sky": {"type": "constant", "radiance": 1.0},
-                          "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
+    scene = camera_inside_scene(sensor_in_medium)
     gc = render_with("gaussian_cone", scene, spp=64, hide_emitters=True)
     vp = render_with(VOLPATH, scene, spp=1024, max_depth=2, hide_emitters=True)
     if not sensor_in_medium:

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import camera_inside_scene, render_with
 
 
 def _medium(sigma_t: float):
@@ -230,3 +231,11 @@ def test_quantile_marches_resume_from_checkpoints_exactly(monkeypatch):
     assert reached.any() and not reached.all()  # the march stops at tau_max on some rays
     assert np.all(np.where(reached, taus, 0) <= np.array(tau) + 1e-6)
     assert np.all(np.diff(np.where(reached, ts, 1e30), axis=0)[reached[1:]] >= 0)  # in order (a leap may pass two)
+
+
+@pytest.mark.parametrize("peer", ["cone_mc", "voxel_cone", "sat"])
+def test_the_peers_primary_march_follows_mitsubas_sensor_medium(peer):
+    """primary_radiance, the peers' march, gets the medium the camera's rays start in: a camera inside the
+    cube without a ``medium`` on its sensor sees nothing of it (volpath's convention, as gaussian_cone)."""
+    outside, inside = (render_with(peer, camera_inside_scene(m), spp=4, hide_emitters=True) for m in (False, True))
+    assert outside.max() == 0 and inside.mean() > 0.05
