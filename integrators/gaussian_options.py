@@ -14,7 +14,7 @@ class GaussianConeOptions:
     says what each one does. The field defaults are the ``sampled`` preset's."""
 
     # the cones
-    split: int = 3
+    split: int = 0  # 0: by the AO cone's half-angle (:func:`ao_split`)
     shadow_split: int = 1
     occlusion_distance: float = -1.0
     shadow_distance: float = -1.0
@@ -116,7 +116,7 @@ PRESETS = {
 
 # how each option is read and what it accepts: (Params method, keyword arguments)
 _READERS = {
-    "split": ("int", dict(allowed=(1, 3, 7))),
+    "split": ("int", dict(allowed=(0, 1, 3, 7))),
     "shadow_split": ("int", dict(allowed=(1, 3, 7))),
     # a finite length, or negative for "to the edge of the box" (infinity is refused: use -1)
     "occlusion_distance": ("float", dict(hi=1e30)),
@@ -155,6 +155,18 @@ _READERS = {
     "hide_emitters": ("bool", {}),
 }
 assert set(_READERS) == {f.name for f in fields(GaussianConeOptions)}
+
+
+#: the AO cone's half-angle (degrees) from which ``split`` 0 means 7 sub-cones instead of 3
+WIDE_AO_DEG = 25.0
+
+
+def ao_split(split: int, half_angle_deg: float) -> int:
+    """The AO cone's split: ``split`` if given (1, 3, 7), else (0) 3 below :data:`WIDE_AO_DEG` and 7 from it.
+    A split-3 cone of 30 degrees has sub-cones of 14 degrees, whose Gaussians far out average thin matter
+    over a width where its exponential is far from linear (too dark: unseen scenes at 256 spp, 64x64,
+    scratch: aneurism 0.037 -> 0.022, lobster 0.014 -> 0.0068, fuel 0.0107 -> 0.0070 with 7)."""
+    return split if split else (7 if half_angle_deg >= WIDE_AO_DEG else 3)
 
 
 def read_options(p: Params) -> tuple[str, GaussianConeOptions]:

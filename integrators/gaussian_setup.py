@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from .cone_kernels import DevicePyramid, DeviceTables
-from .gaussian_options import GaussianConeOptions
+from .gaussian_options import GaussianConeOptions, ao_split
 from .keys import content_key, plugin_key
 from .light_cache import LightCache
 from .lighting import Lighting
@@ -65,7 +65,7 @@ def wanted_cones(lighting: Lighting, o: GaussianConeOptions) -> list:
         return []
     lob, out = lighting.lobes, []
     if lighting.traces_ao:
-        out.append(("ao", lob.cone_half_angle_deg, o.split, lighting.L_ao))
+        out.append(("ao", lob.cone_half_angle_deg, ao_split(o.split, lob.cone_half_angle_deg), lighting.L_ao))
     if lighting.traces_sphere:
         out.append(("sphere", lob.sphere_half_angle_deg, 3, lighting.L_ao))
     if lighting.traces_suns:

@@ -254,7 +254,7 @@ def _load_xml(tag, plugin, params):
 
 
 XML_CASES = [
-    ("integrator", "gaussian_cone", '<integer name="split" value="5"/>', ["split=5", "accepted", "[1, 3, 7]"]),
+    ("integrator", "gaussian_cone", '<integer name="split" value="5"/>', ["split=5", "accepted", "[0, 1, 3, 7]"]),
     ("integrator", "gaussian_cone", '<string name="split" value="3"/>', ["split='3'", "accepted"]),
     ("integrator", "gaussian_cone", '<float name="split" value="3.5"/>', ["split=3.5", "accepted"]),
     ("integrator", "gaussian_cone", '<integer name="shadow_split" value="2"/>', ["shadow_split=2", "accepted"]),

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from slab import centre_value, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
+from slab import centre_value, half_space_scene, slab_ao_closed_form, slab_scene, slab_shadow_closed_form
 from helpers import VOLPATH, camera_inside_scene, config_scene, error_chain as _chain, render_with
 
 PRESETS = ("paper", "improved", "sampled", "accurate")
@@ -317,7 +317,7 @@ def test_oblique_dense_surface_against_closed_form():
     closed form than the same preset with the paper's r_c = 2 sigma; with its Gaussians along the sampled
     directions, a near field to 8 sigma_0 of radius and r_c = 8 sigma, it is within 5 % up to 80 degrees
     (measured 0.992 0.998 0.995 0.988 0.976; 0.802 at 80 degrees before)."""
-    from slab import half_space_ao_closed_form, half_space_scene
+    from slab import half_space_ao_closed_form
 
     rows = {}
     for label, params in (("paper", {"preset": "paper"}), ("improved", {"preset": "improved"}),
@@ -341,3 +341,17 @@ def test_a_box_face_that_cuts_the_medium_against_closed_form(alpha):
 
     got = centre_value(render_with("gaussian_cone", box_face_scene(alpha), spp=64, hide_emitters=True))
     assert got / half_space_ao_closed_form(alpha, 20.0) == pytest.approx(1.0, abs=0.03)
+
+
+@pytest.mark.parametrize("half_angle,split", [(20.0, 3), (24.9, 3), (25.0, 7), (30.0, 7)])
+def test_split_unsaid_follows_the_ao_cones_half_angle(half_angle, split):
+    """split 0 (the default): 3 sub-cones below 25 degrees, 7 from 25 (a wider split-3 cone's sub-cones blur
+    thin matter too far out); the image is the one of that split, and a given split is kept."""
+    from volcone.integrators.gaussian_options import ao_split
+
+    assert ao_split(0, half_angle) == split and ao_split(1, half_angle) == 1 and ao_split(3, 40.0) == 3
+    scene = half_space_scene(60.0, half_angle=half_angle)
+    unsaid = render_with("gaussian_cone", scene, spp=4, hide_emitters=True)
+    np.testing.assert_array_equal(unsaid, render_with("gaussian_cone", scene, spp=4, hide_emitters=True, split=split))
+    other = render_with("gaussian_cone", scene, spp=4, hide_emitters=True, split=10 - split)
+    assert not np.array_equal(unsaid, other)
