@@ -6,15 +6,18 @@ transfer function from the volume's histogram (``[transfer] auto``) scaled so th
 across the box is one of :data:`DEPTHS` (the moderate densities where volpath is cheapest and cone tracing
 has the least advantage), a camera at a random azimuth, elevation, distance and field of view, the lighting
 models in turn (ao, shadow, both; one further on per seed), a random AO half-angle, sun direction and sun
-size, and split 3 or 7. Each scene is rendered by gaussian_cone (the default preset, the configs'
-``multijitter`` sampler) at several spp
+size, and split 3 or 7. With ``wide`` it also draws what else a config may say (:func:`wide_table`): a
+floor under the box, a visible background, the ``both`` model's cone weight, the ambient radiance, a film
+that is not square, a camera closer in and aimed off the centre, another up axis, and Mitsuba's
+``independent`` sampler as well as ``multijitter``. Each scene is rendered by gaussian_cone (the default
+preset, the drawn sampler) at several spp
 and compared with its volpath reference (max_depth=2; ``volpath_grid``, the same expectation), rendered here
 to ``ref_noise`` relative noise on the object and cached.
 
 Per scene and spp it records the relative RMSE on the object corrected for the reference's noise
 (:func:`~.metrics.relative_noise_corrected_rmse_on`) and the mean signed error on the object (the bias, as a
 fraction of the reference's mean there: :func:`~.metrics.relative_bias_on`). Writes ``sweep.json`` (resumable per scene) and ``sweep.md`` under
-``reference/results/sweep/seed<seed>/``.
+``reference/results/sweep/seed<seed>/`` (``wide/seed<seed>/`` for the wide draws).
 """
 from __future__ import annotations
 
@@ -50,17 +53,54 @@ def scene_table(dataset: str, rng: random.Random, model: str, name: str) -> dict
             "cone": {"split": rng.choice([3, 3, 7])}}
 
 
-def draw_configs(seed: int, datasets) -> list:
-    """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes)."""
+#: the up axes of the wide draws (the camera's roll and the floor's side)
+UPS = ([0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
+#: the wide draws' film aspect ratios (width / height)
+ASPECTS = (1.0, 4.0 / 3.0, 3.0 / 4.0)
+
+
+def results_dir(seed: int, wide: bool = False) -> Path:
+    """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>``)."""
+    return (RESULTS / "wide" if wide else RESULTS) / f"seed{seed}"
+
+
+def wide_table(table: dict, rng: random.Random, res: int) -> dict:
+    """``table`` with the rest of a config drawn too: the camera 1.3-3 box radii out, aimed up to a fifth of
+    the box's radius off its centre, about another up axis (x, y or z), a film of ``res`` rows or columns
+    and aspect 4:3, 1 or 3:4, the ``independent`` or ``multijitter`` sampler; a floor under the box (one
+    scene in three; its albedo and gap; the camera then above it, 5-60 degrees), the background seen (one
+    in three), the ambient radiance 0.5-2 and the ``both`` model's cone weight 0.2-0.9."""
+    cam, li = dict(table["camera"]), dict(table["lighting"])
+    aspect = rng.choice(ASPECTS)
+    width, height = (res, round(res / aspect)) if aspect >= 1 else (round(res * aspect), res)
+    cam.update(distance=rng.uniform(1.3, 3.0), target=[rng.uniform(-0.2, 0.2) for _ in range(3)],
+               up=list(rng.choice(UPS)), resolution=[int(width), int(height)],
+               sampler=rng.choice(["multijitter", "independent"]))
+    li.update(cone_weight=rng.uniform(0.2, 0.9), ambient=rng.uniform(0.5, 2.0),
+              hide_emitters=rng.random() >= 1.0 / 3.0)
+    floor = rng.random() < 1.0 / 3.0
+    surfaces = {"floor": floor, "floor_albedo": rng.uniform(0.3, 0.8), "floor_gap": rng.uniform(0.0, 0.1)}
+    if floor:  # a camera below the floor sees its back and nothing else (one-sided, black)
+        cam["elevation"] = rng.uniform(5.0, 60.0)
+    return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
+
+
+def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
+    """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
+    with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), from a
+    generator of its own so that the narrow draws stay those of earlier sweeps."""
     from ..config import from_dict
     from ..scene import medium_grids
     from .bench import max_optical_depth
 
     rng = random.Random(seed)
+    rng_wide = random.Random(f"wide {seed}")
     out = []
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
-        table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_s{seed}")  # each seed its pairs
+        table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{'w' if wide else 's'}{seed}")
+        if wide:
+            table = wide_table(table, rng_wide, res)
         cfg = from_dict(table, f"sweep seed {seed}")
         sigma_t, _, world = medium_grids(cfg)
         od = max_optical_depth(sigma_t, world)
@@ -72,9 +112,10 @@ def draw_configs(seed: int, datasets) -> list:
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
-          resume=True, progress=True) -> list[dict]:
+          resume=True, progress=True, wide=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
-    defaults to ``reference/results/sweep/seed<seed>``. Returns the rows of these scenes."""
+    defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
+    rows of these scenes."""
     import mitsuba as mi
 
     from ..images import atomic_write
@@ -86,19 +127,25 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    out = Path(out) if out is not None else RESULTS / f"seed{seed}"
+    out = Path(out) if out is not None else results_dir(seed, wide)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
-    drawn = draw_configs(seed, datasets)
+    if wide:
+        settings["wide"] = True
+    drawn = draw_configs(seed, datasets, wide, res)
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
             continue
-        ref = reference_for(cfg, resolution=(res, res), max_spp=1 << 18, target_rel_noise=ref_noise,
+        film = tuple(cfg.camera["resolution"]) if wide else (res, res)
+        ref = reference_for(cfg, resolution=film, max_spp=1 << 18, target_rel_noise=ref_noise,
                             noise_region="object", estimator=default_estimator(cfg), progress=progress,
                             use_committed=False)
         mask = object_mask(ref.mean)
-        scene = load_scene(cfg, spp=1, resolution=(res, res), integrator=None)
+        if not mask.any():
+            raise ValueError(f"volcone sweep: scene {cfg.name}: its reference is black (nothing lit is seen "
+                             f"from camera {cfg.camera}); accepted: scenes whose object is visible")
+        scene = load_scene(cfg, spp=1, resolution=film, integrator=None)
         integ = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **(params or {})))
         render_timed(scene, integ, min(spp_list))  # compilation
         errs = {}
@@ -112,6 +159,10 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
                "sun_half_angle": li["sun_half_angle"], "camera": {k: cfg.camera[k] for k in
                                                                   ("azimuth", "elevation", "distance", "fov")},
                "ref_spp": ref.meta["spp"], "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "errors": errs}
+        if wide:
+            row.update(film=list(film), sampler=cfg.camera["sampler"], floor=bool(cfg.surfaces["floor"]),
+                       background=not li["hide_emitters"], cone_weight=li["cone_weight"],
+                       camera={**row["camera"], "up": cfg.camera["up"], "target": cfg.camera["target"]})
         results.add(row)
         if progress:
             print(f"{cfg.name} ({row['model']}, depth {depth:.0f}): " + ", ".join(
@@ -124,16 +175,24 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
 
 def format_table(rows, settings) -> str:
     spps = [str(s) for s in settings["spp"]]
-    head = (f"`volcone sweep --seed {settings['seed']} --res {settings['res']}`: gaussian_cone (params "
-            f"{settings['params'] or 'default'}, multijitter) on scenes drawn from seed {settings['seed']}, against "
-            f"references rendered to {settings['ref_noise']} relative noise on the object. Error: relative RMSE on "
-            "the object, corrected for the reference's noise; bias: the mean signed error there.\n\n"
+    wide = bool(settings.get("wide"))
+    cmd = f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
+    extra = ["film", "sampler", "floor", "background", "cone weight"] if wide else []
+    head = (f"`{cmd}`: gaussian_cone (params {settings['params'] or 'default'}, "
+            f"{'the drawn sampler' if wide else 'multijitter'}) on scenes drawn from seed {settings['seed']}, "
+            f"against references rendered to {settings['ref_noise']} relative noise on the object. Error: "
+            "relative RMSE on the object, corrected for the reference's noise; bias: the mean signed error there.\n\n"
             "| scene | model | max optical depth | split | AO / sun half-angle | "
-            + " | ".join(f"{s} spp error (bias)" for s in spps) + " |\n|" + "---|" * (5 + len(spps)) + "\n")
+            + "".join(f"{e} | " for e in extra)
+            + " | ".join(f"{s} spp error (bias)" for s in spps) + " |\n|" + "---|" * (5 + len(extra) + len(spps)) + "\n")
     lines = []
     for r in rows:
         cells = [f"{r['errors'][s]['rel_rmse']:.4f} ({r['errors'][s]['bias']:+.4f})" if s in r["errors"] else "-"
                  for s in spps]
+        if wide:
+            cells = [f"{r['film'][0]}x{r['film'][1]}", r["sampler"], "yes" if r["floor"] else "no",
+                     "seen" if r["background"] else "hidden",
+                     f"{r['cone_weight']:.2f}" if r["model"] == "both" else "-"] + cells
         lines.append(f"| {r['config']} | {r['model']} | {r['max_optical_depth']:.0f} | {r['split']} | "
                      f"{r['ao_half_angle']:g} / {r['sun_half_angle']:g} | " + " | ".join(cells) + " |")
     worst = {s: max((r["errors"][s]["rel_rmse"] for r in rows if s in r["errors"]), default=math.nan) for s in spps}
@@ -148,7 +207,10 @@ def add_parser(sub):
                                      "references rendered here")
     s.add_argument("datasets", nargs="*", help="data set names (default: those no config uses)")
     s.add_argument("--seed", type=int, default=1, help="draws the scenes (default 1)")
-    s.add_argument("--res", type=positive_int, default=64, help="square image size (default 64)")
+    s.add_argument("--res", type=positive_int, default=64, help="square image size (default 64; with --wide the "
+                   "film's longer side)")
+    s.add_argument("--wide", action="store_true", help="draw the rest of a config too: floor, background, film "
+                   "aspect, sampler, camera aim and up axis, ambient, cone weight")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     add_results_options(s, None, 0.012, ", rendered here", what="scenes")
@@ -167,9 +229,9 @@ def _cmd(args) -> int:
     if bad:
         raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
     params = parse_defines(args.define)
-    out = Path(args.out) if args.out else RESULTS / f"seed{args.seed}"
+    out = Path(args.out) if args.out else results_dir(args.seed, args.wide)
     rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, out,
-                 resume=not args.fresh)
+                 resume=not args.fresh, wide=args.wide)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params}))
+                              "params": params, "wide": args.wide}))
     return 0

@@ -47,3 +47,40 @@ def test_a_sweep_writes_its_rows_and_resumes_without_rendering_again(tmp_path, m
     again = sweep(3, ["marschner_lobb"], res=8, spp_list=(4,), ref_noise=0.2, out=tmp_path, progress=False)
     assert again == rows
 
+
+
+def test_wide_draws_keep_the_narrow_ones_and_draw_the_rest_of_a_config():
+    from volcone.reference.sweep import ASPECTS, UPS, draw_configs
+
+    sets = ["marschner_lobb", "fuel", "neghip", "tooth", "carp", "stent"]
+    narrow, wide = draw_configs(5, sets), draw_configs(5, sets, wide=True, res=40)
+    assert [x.to_dict() for x, _ in wide] == [x.to_dict() for x, _ in draw_configs(5, sets, wide=True, res=40)]
+    for (n, dn), (w, dw) in zip(narrow, wide):
+        assert dn == dw and w.name == n.name.replace("_s5", "_w5")
+        assert w.volume == n.volume and w.transfer == n.transfer and w.cone == n.cone
+        for k in ("model", "ao_half_angle", "sun_half_angle", "sun_direction"):
+            assert w.lighting[k] == n.lighting[k]
+        assert w.camera["azimuth"] == n.camera["azimuth"] and w.camera["fov"] == n.camera["fov"]
+        width, height = w.camera["resolution"]
+        assert max(width, height) == 40 and any(abs(width / height - a) < 0.03 for a in ASPECTS)
+        assert w.camera["up"] in UPS and w.camera["sampler"] in ("multijitter", "independent")
+        assert 1.3 <= w.camera["distance"] <= 3.0 and max(abs(x) for x in w.camera["target"]) <= 0.2
+        assert 0.2 <= w.lighting["cone_weight"] <= 0.9 and 0.5 <= w.lighting["ambient"] <= 2.0
+    # over a few seeds each of the drawn choices turns up
+    drawn = [c for s in range(1, 5) for c, _ in draw_configs(s, sets, wide=True)]
+    assert {c.surfaces["floor"] for c in drawn} == {True, False}
+    assert {c.lighting["hide_emitters"] for c in drawn} == {True, False}
+    assert {c.camera["sampler"] for c in drawn} == {"multijitter", "independent"}
+    assert len({tuple(c.camera["resolution"]) for c in drawn}) == 3
+
+
+def test_a_wide_sweep_renders_its_drawn_film_and_names_its_draws(tmp_path):
+    from volcone.reference.sweep import sweep
+
+    rows = sweep(3, ["marschner_lobb"], res=8, spp_list=(4,), ref_noise=0.2, out=tmp_path, progress=False, wide=True)
+    r = rows[0]
+    assert r["config"] == "marschner_lobb_w3" and max(r["film"]) == 8
+    assert {"sampler", "floor", "background", "cone_weight"} <= set(r)
+    assert math.isfinite(r["errors"]["4"]["rel_rmse"])
+    md = (tmp_path / "sweep.md").read_text()
+    assert "--wide" in md and f"{r['film'][0]}x{r['film'][1]}" in md
