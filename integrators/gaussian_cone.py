@@ -102,8 +102,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - sky_r_sigma
        - |float|
        - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis
-         is jittered over it): 8 instead of 16 leaves engine_cut's and engine_floor's errors unchanged at
-         0.8-0.9x the time. (Default: preset's)
+         is jittered over it). 16, as the medium's cones: 8 is 0.8-0.9x the time at the same error on
+         engine_cut's and engine_floor's floors, but a floor under thin matter comes out too dark through
+         the wider Gaussians (unseen scenes: -1.1 % -> -0.6 %, -1.3 % -> -0.5 %). (Default: preset's)
      * - sample_spacing
        - |float|
        - Interval between consecutive Gaussian samples of a cone at one level, in units of their sigma

@@ -31,7 +31,7 @@ class GaussianConeOptions:
     amplitude: str = "unit"
     r_sigma: float = 16.0
     sample_spacing: float = 4.0
-    sky_r_sigma: float = 8.0
+    sky_r_sigma: float = 16.0
     initial_step: float = 3.0
     analytic_first: bool = False
     # the unfiltered near field at the apex
@@ -97,9 +97,10 @@ PRESETS = {
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
-    #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 8 sigma
-    #     (sky_r_sigma: each prefilters its jittered cell), two directions in a sun's disk per surface
-    #     point (sun_samples); (6) in thin blocks of the majorant grid, primary steps of up to 0.1
+    #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 16
+    #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
+    #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
+    #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary steps of up to 0.1
     #     optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
     #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
     #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
