@@ -100,8 +100,8 @@ PRESETS = {
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 16
     #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
     #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
-    #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary steps of up to 0.1
-    #     optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
+    #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary
+    #     steps of up to 0.1 optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
     #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
     #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
     #     0.81-0.95x the time at the same error.
