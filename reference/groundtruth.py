@@ -87,6 +87,9 @@ OBJECT_THRESHOLD, OBJECT_PERCENTILE = 0.02, 99.0
 NOISE_REGIONS = ("image", "object")
 #: Batches needed before a noise-based stopping rule applies.
 MIN_BATCHES = 8
+#: A noise target is left once this many batches came out black in every pixel (stop reason ``"black"``):
+#: an image with no light in it has no relative noise to reach, and would otherwise render to ``max_spp``.
+BLACK_BATCHES = 8
 
 
 class CacheError(ValueError):
@@ -441,11 +444,13 @@ def _film_shape(scene) -> tuple:
 
 def _stop_reason(state: _State | None, max_spp: int, target_rel_noise: float | None,
                  min_batches: int, noise_region: str = "image") -> str | None:
-    """Which stopping rule ``state`` satisfies ("max_spp", "target_rel_noise") or None."""
+    """Which stopping rule ``state`` satisfies ("max_spp", "black", "target_rel_noise") or None."""
     if state is None:
         return None
     if state.spp >= max_spp:
         return "max_spp"
+    if target_rel_noise is not None and state.n >= max(min_batches, BLACK_BATCHES) and not np.any(state.total):
+        return "black"  # no noise to reach: every sample of every batch was zero
     if target_rel_noise is not None and state.n >= min_batches:
         rn = _state_rel_noise(state, noise_region)
         if rn is not None and rn <= target_rel_noise:

@@ -59,6 +59,11 @@ UPS = ([0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
 ASPECTS = (1.0, 4.0 / 3.0, 3.0 / 4.0)
 
 
+def _unit(v) -> list:
+    n = math.sqrt(sum(x * x for x in v))
+    return [x / n for x in v]
+
+
 def results_dir(seed: int, wide: bool = False) -> Path:
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>``)."""
     return (RESULTS / "wide" if wide else RESULTS) / f"seed{seed}"
@@ -68,8 +73,9 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     """``table`` with the rest of a config drawn too: the camera 1.3-3 box radii out, aimed up to a fifth of
     the box's radius off its centre, about another up axis (x, y or z), a film of ``res`` rows or columns
     and aspect 4:3, 1 or 3:4, the ``independent`` or ``multijitter`` sampler; a floor under the box (one
-    scene in three; its albedo and gap; the camera then above it, 5-60 degrees), the background seen (one
-    in three), the ambient radiance 0.5-2 and the ``both`` model's cone weight 0.2-0.9."""
+    scene in three; its albedo and gap; the camera then above it, 5-60 degrees, and under the ``shadow``
+    model, lit by the sun alone, the sun above it too), the background seen (one in three), the ambient
+    radiance 0.5-2 and the ``both`` model's cone weight 0.2-0.9."""
     cam, li = dict(table["camera"]), dict(table["lighting"])
     aspect = rng.choice(ASPECTS)
     width, height = (res, round(res / aspect)) if aspect >= 1 else (round(res * aspect), res)
@@ -82,6 +88,10 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     surfaces = {"floor": floor, "floor_albedo": rng.uniform(0.3, 0.8), "floor_gap": rng.uniform(0.0, 0.1)}
     if floor:  # a camera below the floor sees its back and nothing else (one-sided, black)
         cam["elevation"] = rng.uniform(5.0, 60.0)
+        up, sun = _unit(cam["up"]), _unit(li["sun_direction"])
+        along = sum(a * b for a, b in zip(sun, up))
+        if li["model"] == "shadow" and along > 0:  # a sun under the floor, no sky: nothing lit to see
+            li["sun_direction"] = [a - 2 * along * b for a, b in zip(sun, up)]
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 

@@ -252,6 +252,17 @@ def test_target_rel_noise_stop(monkeypatch, tmp_path):
     assert easy.meta["n_batches"] == 5
 
 
+def test_a_black_image_leaves_its_noise_target_after_a_few_batches(monkeypatch, tmp_path):
+    """Nothing lit in view: no relative noise to reach, so a target stops after BLACK_BATCHES batches (stop
+    reason "black", a mean of zero) instead of rendering to max_spp; without a target max_spp decides."""
+    monkeypatch.setattr(gt, "_render_batch", lambda scene, integ, spp, seed: np.zeros((16, 16, 3), np.float32))
+    ref, _ = run(tmp_path / "t", max_spp=4 * 1000, target_rel_noise=0.01, min_batches=2)
+    assert ref.meta["n_batches"] == gt.BLACK_BATCHES and ref.meta["stop_reason"] == "black"
+    assert not ref.mean.any()
+    ref, _ = run(tmp_path / "no_target", max_spp=4 * 12)
+    assert ref.meta["n_batches"] == 12 and ref.meta["stop_reason"] == "max_spp"
+
+
 # ---------------------------------------------------------------------------------- damaged cache
 
 def test_corrupt_state_is_discarded_with_warning(tmp_path):

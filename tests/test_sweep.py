@@ -72,6 +72,11 @@ def test_wide_draws_keep_the_narrow_ones_and_draw_the_rest_of_a_config():
     assert {c.lighting["hide_emitters"] for c in drawn} == {True, False}
     assert {c.camera["sampler"] for c in drawn} == {"multijitter", "independent"}
     assert len({tuple(c.camera["resolution"]) for c in drawn}) == 3
+    for c in drawn:  # a floor is seen from above, and a sun alone lights it from above
+        if c.surfaces["floor"]:
+            assert c.camera["elevation"] >= 5.0
+            if c.lighting["model"] == "shadow":
+                assert sum(a * b for a, b in zip(c.lighting["sun_direction"], c.camera["up"])) < 0
 
 
 def test_a_wide_sweep_renders_its_drawn_film_and_names_its_draws(tmp_path):
@@ -84,3 +89,22 @@ def test_a_wide_sweep_renders_its_drawn_film_and_names_its_draws(tmp_path):
     assert math.isfinite(r["errors"]["4"]["rel_rmse"])
     md = (tmp_path / "sweep.md").read_text()
     assert "--wide" in md and f"{r['film'][0]}x{r['film'][1]}" in md
+
+
+def test_a_wide_floor_under_a_sun_alone_has_the_sun_above_it():
+    """Under the ``shadow`` model (a sun, no sky) a sun below the floor leaves nothing lit to see (the floor
+    hides the box from it; a black reference): the wide draw mirrors such a sun about the floor's plane."""
+    import random
+
+    from volcone.reference.sweep import wide_table
+
+    base = {"camera": {"elevation": -20.0}, "lighting": {"model": "shadow", "sun_direction": [0.2, -0.3, 0.9]}}
+    floors = 0
+    for k in range(40):
+        t = wide_table(base, random.Random(k), 32)
+        if not t["surfaces"]:
+            continue
+        floors += 1
+        up, sun = t["camera"]["up"], t["lighting"]["sun_direction"]
+        assert sum(a * b for a, b in zip(sun, up)) < 0 and t["camera"]["elevation"] >= 5.0
+    assert floors >= 5
