@@ -10,7 +10,8 @@ Per config, all in one run on this machine (ratios are what counts; absolute tim
   their noise, err^2 = s^2 / spp, and their time t = t0 + c spp: the time they need to reach an error e is
   taken as c s^2 / e^2 (s^2 and c fitted to all their points; the fixed cost t0 left out, which favours them);
 - gaussian_cone, the default preset at several spp with the config's sampler (multijitter, the one the
-  configs use) and with Mitsuba's ``independent`` (a user's own XML may use it), the ``paper`` preset, and
+  configs use) and with Mitsuba's ``independent`` (a user's own XML may use it), with ``samplers`` under
+  Mitsuba's others too (orthogonal, ...: each at the spp it renders), the ``paper`` preset, and
   emission-absorption alone (the same march, no lighting: the floor of any lighting method); with
   ``ablations`` also the knobs of ``ABLATIONS``. Each: the first render (set-up, precomputation, compilation)
   and the warm one (best of two);
@@ -33,6 +34,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 DEFAULT_SPP = (4, 16, 64)
 SAMPLERS = ("config", "independent")
+#: the samplers a run may add (``--samplers``): Mitsuba's others; ``orthogonal`` takes squares of primes
+EXTRA_SAMPLERS = ("orthogonal", "stratified", "ldsampler")
 UNBIASED = {"volpath": (1, 4, 16), "volpath_grid": (4, 16, 64)}  # estimator: spp
 ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the config's), at the middle spp
     ("improved", {"preset": "improved"}, None),
@@ -103,17 +106,34 @@ def equal_error_time(fit, target_err):
     return c * s2 / target_err ** 2
 
 
-def _plan(spp_list, ablations):
-    """The gaussian_cone rows: (label, params, spp, sampler or None for the config's)."""
-    rows = [(DEFAULT_LABEL, {}, s, None) for s in spp_list]
+def sampler_spp(sampler: str, spp: int) -> int:
+    """The sample count Mitsuba's ``sampler`` renders for a requested ``spp`` (orthogonal: the next square
+    of a prime, stratified and multijitter: the next square, ldsampler: the next power of two)."""
+    import mitsuba as mi
+
+    return int(mi.load_dict({"type": sampler, "sample_count": int(spp)}).sample_count())
+
+
+def _plan(spp_list, ablations, samplers=SAMPLERS, config_sampler="multijitter"):
+    """The gaussian_cone rows: (label, params, spp, sampler or None for the config's ``config_sampler``);
+    ``samplers``: the default's rows under each (``config``: the config's own), each at the spp it renders
+    for the requested ones (:func:`sampler_spp`)."""
+    def counts(smp):
+        return sorted({sampler_spp(smp, s) for s in spp_list})
+
+    rows = [(DEFAULT_LABEL, {}, s, None) for s in counts(config_sampler)]
     rows += [(DEFAULT_LABEL, {}, s, "independent") for s in spp_list]
+    for smp in samplers:
+        if smp not in SAMPLERS and smp != config_sampler:
+            rows += [(DEFAULT_LABEL, {}, n, smp) for n in counts(smp)]
     mid = spp_list[len(spp_list) // 2]
     rows.append(("paper", {"preset": "paper"}, mid, None))
     rows += [(label, p, mid, smp) for label, p, smp in (ABLATIONS if ablations else [])]
     return rows
 
 
-def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True):
+def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True,
+                 samplers=SAMPLERS):
     import mitsuba as mi
 
     from ..config import load_config
@@ -170,7 +190,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
     out["ea"] = {"spp": mid, "cpu_s": t.cpu_seconds, "wall_s": t.seconds,
                  "us_per_sample": t.cpu_seconds / (res * res * mid) * 1e6}
     integs = {}
-    for label, params, spp, sampler in _plan(list(spp_list), ablations):
+    for label, params, spp, sampler in _plan(list(spp_list), ablations, samplers, cfg.camera["sampler"]):
         key = json.dumps(params, sort_keys=True)
         try:
             if key not in integs:
@@ -241,21 +261,27 @@ def _best(out):
 
 
 def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, out=RESULTS, resume=True,
-        progress=True):
+        progress=True, samplers=SAMPLERS):
     from ..images import atomic_write
     from .results_file import ConfigRows
 
+    bad = [x for x in samplers if x not in SAMPLERS + EXTRA_SAMPLERS]
+    if bad:
+        raise ValueError(f"volcone bench: sampler(s) {bad}; accepted: {list(SAMPLERS + EXTRA_SAMPLERS)}")
+    samplers = tuple(dict.fromkeys(SAMPLERS + tuple(samplers)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise, "ablations": bool(ablations),
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
+    if samplers != SAMPLERS:  # the files of runs without extra samplers stay valid
+        settings["samplers"] = list(samplers)
     results = ConfigRows(out / "bench.json", settings, configs, resume)
     for name in configs:
         if name in results.done:
             continue
         if progress:
             print(f"bench {name} ({res}x{res}):", flush=True)
-        results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress))
+        results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress, samplers=samplers))
     rows = results.write()
     md = format_summary(rows, settings)
     with atomic_write(out / "bench.md") as tmp:
@@ -271,17 +297,19 @@ def _x(v, fmt="{:.0f}"):
 def format_summary(rows, settings) -> str:
     s = settings
     ests = list(UNBIASED)
+    extra = [x for x in s.get("samplers", SAMPLERS) if x not in SAMPLERS]
+    names = ["config sampler", "independent"] + extra
     lines = [f"Settings: {s['res']}x{s['res']}; gaussian_cone default at {s['spp']} spp; errors on the object against "
              f"references with at most {s['ref_noise']} relative noise there, corrected for it; times are CPU "
              "seconds of the process (all threads), one run on this machine.", "",
              "Equal-error speedup of the default preset over each unbiased estimator (best over the spp; "
              "its spp and error in brackets):", "",
-             "| config | model | max optical depth | " + " | ".join(f"{smp} vs {e}" for smp in ("config sampler", "independent")
-                                                      for e in ests) + " | EA / volpath per sample | default / EA |",
-             "|---|---|---|" + "---|" * (2 * len(ests)) + "---|---|"]
+             "| config | model | max optical depth | " + " | ".join(f"{smp} vs {e}" for smp in names for e in ests)
+             + " | EA / volpath per sample | default / EA |",
+             "|---|---|---|" + "---|" * (len(names) * len(ests)) + "---|---|"]
     for r in rows:
         cells = []
-        for smp in (r["sampler"], "independent"):
+        for smp in [r["sampler"], "independent"] + extra:
             for e in ests:
                 b = r["best"].get(f"{smp} vs {e}")
                 cells.append("-" if b is None else f"{b['speedup']:.0f}x ({b['spp']} spp, {b['rel_rmse']:.3f})")
@@ -350,10 +378,13 @@ def plot(rows, path):
             ax.plot([p["cpu_s"] for p in pts], [p["rel_rmse"] for p in pts], "o", color=color, ms=3)
             t = np.geomspace(min(ts + [p["cpu_s"] for p in pts]) / 2, max(ts + [p["cpu_s"] for p in pts]) * 50, 50)
             handles[e], = ax.plot(t, np.sqrt(u["cpu_per_spp"] * u["s2"] / t), ls, color=color, lw=1, label=e)
-        for smp, color, mk in ((r["sampler"], "tab:blue", "o"), ("independent", "tab:cyan", "s")):
+        others = sorted({v["sampler"] for v in r["variants"]} - {r["sampler"], "independent"})
+        styles = [(r["sampler"], "tab:blue", "o"), ("independent", "tab:cyan", "s")]
+        styles += [(x, c, "^") for x, c in zip(others, ("tab:green", "tab:olive", "tab:pink"))]
+        for smp, color, mk in styles:
             d = sorted((v for v in r["variants"] if v["label"] == DEFAULT_LABEL and v["sampler"] == smp),
                        key=lambda v: v["spp"])
-            lbl = f"default, {'config sampler' if smp == r['sampler'] else 'independent'}"
+            lbl = f"default, {'config sampler' if smp == r['sampler'] else smp}"
             handles[lbl], = ax.plot([v["cpu_s"] for v in d], [v["rel_rmse"] for v in d], "-" + mk, color=color,
                                     lw=2, ms=5, label=lbl)
             for v in d:
@@ -386,6 +417,9 @@ def add_parser(sub):
     s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
                    help="gaussian_cone's spp (default 4 16 64)")
     s.add_argument("--ablations", action="store_true", help="also the knobs of the default preset")
+    s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
+                   help="the default's rows under these Mitsuba samplers too, at the spp each renders "
+                        f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
     add_results_options(s, RESULTS, 0.02, ": the committed ones")
     s.set_defaults(func=_cmd)
 
@@ -398,6 +432,7 @@ def _cmd(args) -> int:
     check_ref_noise(args.ref_noise)
     set_variant(args.variant)
     _, md = run(args.configs or list_configs(), res=args.res, spp_list=sorted(set(args.spp)),
-                ref_noise=args.ref_noise, ablations=args.ablations, out=args.out, resume=not args.fresh)
+                ref_noise=args.ref_noise, ablations=args.ablations, out=args.out, resume=not args.fresh,
+                samplers=tuple(args.samplers))
     print(md)
     return 0

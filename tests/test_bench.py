@@ -52,6 +52,27 @@ def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
     assert [x["config"] for x in saved["rows"]] == [str(cfg), "other"]
 
 
+def test_a_bench_with_another_sampler_renders_the_spp_it_takes(tmp_path, monkeypatch):
+    """``samplers``: the default's rows under Mitsuba's orthogonal sampler too, at the counts it renders
+    (squares of primes: 2 and 4 -> 4, 9 -> 9), with a column of their own; an unknown sampler is refused."""
+    from test_bad_input import SMALL_TOML
+
+    assert [bench.sampler_spp("orthogonal", n) for n in (2, 4, 9, 16, 64)] == [4, 4, 9, 25, 121]
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4)})
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    rows, md = bench.run([str(cfg)], res=8, spp_list=(2, 9), ref_noise=0.2, out=tmp_path / "out", progress=False,
+                         samplers=("orthogonal",))
+    (r,) = rows
+    orth = [v["spp"] for v in r["variants"] if v["sampler"] == "orthogonal"]
+    assert orth == [4, 9] and "orthogonal vs volpath" in r["best"] and "| orthogonal vs volpath |" in md
+    saved = json.loads((tmp_path / "out" / "bench.json").read_text())
+    assert saved["settings"]["samplers"] == ["config", "independent", "orthogonal"]
+    with pytest.raises(ValueError, match="sampler.*no_such.*accepted"):
+        bench.run([str(cfg)], res=8, spp_list=(2,), out=tmp_path / "out", progress=False, samplers=("no_such",))
+
+
 def test_an_ablation_the_scene_refuses_is_listed_not_fatal(tmp_path, monkeypatch):
     """An ablation the integrator refuses (here a bad light_cache; on a config with surfaces light_cache
     itself) is recorded with its reason and left out; the others are measured."""
