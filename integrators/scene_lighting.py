@@ -199,7 +199,9 @@ def check_grid_alignment(grid: MediumGrid, n_probe: int = 64, seed: int = 1, plu
         raise UnsupportedSceneError(
             f"{plugin}: the medium's sigma_t grid does not map onto its shape's bounding box "
             f"{grid.box_min}..{grid.box_max} (probe mismatch {np.max(np.abs(got - want)):.3g}); give the "
-            "gridvolume a `to_world` that maps the unit cube onto the shape's box")
+            "gridvolume a `to_world` that maps the unit cube onto the shape's box, axis-aligned (the Gaussian "
+            "pyramid is built along the world axes: a rotated or sheared grid is not supported; resample it "
+            "onto an axis-aligned one, or rotate the camera and lights instead)")
 
 
 # ---------------------------------------------------------------- phase functions

@@ -362,7 +362,20 @@ UNSUPPORTED = [
         "type": "gridvolume", "to_world": __import__("mitsuba").ScalarTransform4d(),  # [0, 1]^3; the box: [-1, 1]^3
         "grid": __import__("mitsuba").VolumeGrid(np.random.default_rng(0).random((4, 4, 4, 1)).astype(np.float32))}}),
      ["does not map onto its shape's bounding box", "to_world"]),
+    ("rotated-grid", lambda: _rotated_grid_scene(30.0),
+     ["does not map onto its shape's bounding box", "axis-aligned", "rotated or sheared grid is not supported"]),
 ]
+
+
+def _rotated_grid_scene(deg):
+    """The cube and its grid both turned about z: the medium is consistent, but not along the world axes."""
+    import mitsuba as mi
+
+    T = mi.ScalarTransform4d
+    grid = mi.VolumeGrid(np.random.default_rng(0).random((4, 4, 4, 1)).astype(np.float32))
+    turn = T().rotate([0, 0, 1], deg)
+    return _scene(box={"to_world": turn}, interior={"type": "heterogeneous", "sigma_t": {
+        "type": "gridvolume", "grid": grid, "to_world": turn @ T().translate([-1, -1, -1]) @ T().scale(2)}})
 
 
 @pytest.mark.parametrize("case,build,words", UNSUPPORTED, ids=[c[0] for c in UNSUPPORTED])
