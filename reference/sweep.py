@@ -121,6 +121,16 @@ def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64) -> list
     return out
 
 
+def draw_for(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
+    """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
+    data sets in the catalog's order (then any others named), so that a sweep of some of them renders the
+    same scenes under the same names as the full one, and resumes or replaces its rows, not other scenes'."""
+    unused = unused_datasets()
+    order = unused + [d for d in datasets if d not in unused]
+    wanted = set(datasets)
+    return [(c, depth) for c, depth in draw_configs(seed, order, wide, res) if c.volume["dataset"] in wanted]
+
+
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
           resume=True, progress=True, wide=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
@@ -142,7 +152,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
     if wide:
         settings["wide"] = True
-    drawn = draw_configs(seed, datasets, wide, res)
+    drawn = draw_for(seed, datasets, wide, res)
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:

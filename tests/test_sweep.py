@@ -108,3 +108,14 @@ def test_a_wide_floor_under_a_sun_alone_has_the_sun_above_it():
         up, sun = t["camera"]["up"], t["lighting"]["sun_direction"]
         assert sum(a * b for a, b in zip(sun, up)) < 0 and t["camera"]["elevation"] >= 5.0
     assert floors >= 5
+
+
+def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes():
+    """``volcone sweep tooth --seed 2`` renders tooth_s2 as the full sweep of seed 2 drew it (the draws run in
+    sequence over all unused data sets), so its row is that scene's, resumed or replaced, not another's."""
+    from volcone.reference.sweep import draw_configs, draw_for, unused_datasets
+
+    full = {c.name: c.to_dict() for c, _ in draw_configs(2, unused_datasets(), wide=True)}
+    some = draw_for(2, ["tooth", "stent"], wide=True)
+    assert [c.name for c, _ in some] == ["tooth_w2", "stent_w2"]
+    assert all(c.to_dict() == full[c.name] for c, _ in some)
