@@ -95,40 +95,51 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 
-def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
-    """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
-    with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), from a
-    generator of its own so that the narrow draws stay those of earlier sweeps."""
-    from ..config import from_dict
-    from ..scene import medium_grids
-    from .bench import max_optical_depth
-
+def _drawn_tables(seed: int, datasets, wide: bool, res: int):
+    """(data set, config table, optical depth) per data set, in the order of the draws: cheap (no grids), so
+    that the draws of data sets not wanted can be made just to keep the sequence."""
     rng = random.Random(seed)
     rng_wide = random.Random(f"wide {seed}")
-    out = []
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
         table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{'w' if wide else 's'}{seed}")
         if wide:
             table = wide_table(table, rng_wide, res)
-        cfg = from_dict(table, f"sweep seed {seed}")
-        sigma_t, _, world = medium_grids(cfg)
-        od = max_optical_depth(sigma_t, world)
-        if not od > 0:
-            raise ValueError(f"volcone sweep: data set {ds!r}: its default transfer function is empty (largest "
-                             "optical depth 0); accepted: data sets whose histogram gives a visible volume")
-        out.append((cfg.replace(transfer={"density_scale": depth / od}), depth))
-    return out
+        yield ds, table, depth
+
+
+def _scaled(ds: str, table: dict, depth: float, seed: int):
+    """(the config of ``table``, depth): its transfer function scaled to the largest optical depth ``depth``."""
+    from ..config import from_dict
+    from ..scene import medium_grids
+    from .bench import max_optical_depth
+
+    cfg = from_dict(table, f"sweep seed {seed}")
+    sigma_t, _, world = medium_grids(cfg)
+    od = max_optical_depth(sigma_t, world)
+    if not od > 0:
+        raise ValueError(f"volcone sweep: data set {ds!r}: its default transfer function is empty (largest "
+                         "optical depth 0); accepted: data sets whose histogram gives a visible volume")
+    return cfg.replace(transfer={"density_scale": depth / od}), depth
+
+
+def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
+    """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
+    with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), from a
+    generator of its own so that the narrow draws stay those of earlier sweeps."""
+    return [_scaled(ds, table, depth, seed) for ds, table, depth in _drawn_tables(seed, datasets, wide, res)]
 
 
 def draw_for(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order (then any others named), so that a sweep of some of them renders the
-    same scenes under the same names as the full one, and resumes or replaces its rows, not other scenes'."""
+    same scenes under the same names as the full one, and resumes or replaces its rows, not other scenes';
+    only the wanted ones load their grids."""
     unused = unused_datasets()
     order = unused + [d for d in datasets if d not in unused]
     wanted = set(datasets)
-    return [(c, depth) for c, depth in draw_configs(seed, order, wide, res) if c.volume["dataset"] in wanted]
+    return [_scaled(ds, table, depth, seed) for ds, table, depth in _drawn_tables(seed, order, wide, res)
+            if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
