@@ -64,9 +64,24 @@ def _unit(v) -> list:
     return [x / n for x in v]
 
 
-def results_dir(seed: int, wide: bool = False) -> Path:
-    """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>``)."""
-    return (RESULTS / "wide" if wide else RESULTS) / f"seed{seed}"
+def results_dir(seed: int, wide: bool = False, bands: bool = False) -> Path:
+    """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
+    draws, ``bands/`` for the banded transfer functions (``wide/bands/`` for both)."""
+    return RESULTS.joinpath(*(["wide"] if wide else []), *(["bands"] if bands else []), f"seed{seed}")
+
+
+def draw_bands(rng: random.Random) -> list:
+    """One or two bands of values for :func:`~volcone.transfer.banded_for` (fractions of the tissue range): a
+    narrow, fairly opaque one (half-width 2-12 % of the range, opacity 0.1-0.8 per voxel), the shell of a
+    material's boundary, and in one scene of two a wider, thin one (half-width 10-30 %, opacity 0.01-0.1),
+    a tissue seen through; each with a colour of its own (albedo 0.3-0.95 per channel)."""
+    def colour():
+        return [round(rng.uniform(0.3, 0.95), 3) for _ in range(3)]
+
+    bands = [(rng.uniform(0.05, 0.9), rng.uniform(0.02, 0.12), rng.uniform(0.1, 0.8), colour())]
+    if rng.random() < 0.5:
+        bands.append((rng.uniform(0.0, 0.8), rng.uniform(0.1, 0.3), rng.uniform(0.01, 0.1), colour()))
+    return bands
 
 
 def wide_table(table: dict, rng: random.Random, res: int) -> dict:
@@ -95,42 +110,53 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 
-def _drawn_tables(seed: int, datasets, wide: bool, res: int):
-    """(data set, config table, optical depth) per data set, in the order of the draws: cheap (no grids), so
-    that the draws of data sets not wanted can be made just to keep the sequence."""
+def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False):
+    """(data set, config table, optical depth, bands or None) per data set, in the order of the draws: cheap
+    (no grids), so that the draws of data sets not wanted can be made just to keep the sequence. The wide
+    draws and the bands come from generators of their own: the other draws stay those of earlier sweeps."""
     rng = random.Random(seed)
     rng_wide = random.Random(f"wide {seed}")
+    rng_bands = random.Random(f"bands {seed}")
+    tag = ("w" if wide else "s") + ("b" if bands else "")
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
-        table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{'w' if wide else 's'}{seed}")
+        table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{tag}{seed}")
         if wide:
             table = wide_table(table, rng_wide, res)
-        yield ds, table, depth
+        yield ds, table, depth, (draw_bands(rng_bands) if bands else None)
 
 
-def _scaled(ds: str, table: dict, depth: float, seed: int):
-    """(the config of ``table``, depth): its transfer function scaled to the largest optical depth ``depth``."""
+def _scaled(ds: str, table: dict, depth: float, seed: int, bands=None):
+    """(the config of ``table``, depth): its transfer function (the bands', if given) scaled to the largest
+    optical depth ``depth``."""
     from ..config import from_dict
     from ..scene import medium_grids
+    from ..transfer import banded_for
+    from ..volumes import load_dataset
     from .bench import max_optical_depth
 
+    if bands is not None:
+        tf = banded_for(load_dataset(ds), bands).to_dict()
+        table = {**table, "transfer": {k: v for k, v in tf.items() if k != "name"}}
     cfg = from_dict(table, f"sweep seed {seed}")
     sigma_t, _, world = medium_grids(cfg)
     od = max_optical_depth(sigma_t, world)
     if not od > 0:
-        raise ValueError(f"volcone sweep: data set {ds!r}: its default transfer function is empty (largest "
-                         "optical depth 0); accepted: data sets whose histogram gives a visible volume")
+        raise ValueError(f"volcone sweep: data set {ds!r}: its {'banded' if bands else 'default'} transfer "
+                         "function is empty (largest optical depth 0); accepted: data sets whose histogram "
+                         "gives a visible volume")
     return cfg.replace(transfer={"density_scale": depth / od}), depth
 
 
-def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
+def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False) -> list:
     """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
-    with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), from a
-    generator of its own so that the narrow draws stay those of earlier sweeps."""
-    return [_scaled(ds, table, depth, seed) for ds, table, depth in _drawn_tables(seed, datasets, wide, res)]
+    with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), with ``bands``
+    a banded transfer function (:func:`draw_bands`) instead of the histogram's default."""
+    return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
+            _drawn_tables(seed, datasets, wide, res, bands)]
 
 
-def draw_for(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
+def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order (then any others named), so that a sweep of some of them renders the
     same scenes under the same names as the full one, and resumes or replaces its rows, not other scenes';
@@ -138,12 +164,12 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64) -> list:
     unused = unused_datasets()
     order = unused + [d for d in datasets if d not in unused]
     wanted = set(datasets)
-    return [_scaled(ds, table, depth, seed) for ds, table, depth in _drawn_tables(seed, order, wide, res)
-            if ds in wanted]
+    return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
+            _drawn_tables(seed, order, wide, res, bands) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
-          resume=True, progress=True, wide=False) -> list[dict]:
+          resume=True, progress=True, wide=False, bands=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
     rows of these scenes."""
@@ -158,12 +184,14 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    out = Path(out) if out is not None else results_dir(seed, wide)
+    out = Path(out) if out is not None else results_dir(seed, wide, bands)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
     if wide:
         settings["wide"] = True
-    drawn = draw_for(seed, datasets, wide, res)
+    if bands:
+        settings["bands"] = True
+    drawn = draw_for(seed, datasets, wide, res, bands)
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -207,7 +235,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
 def format_table(rows, settings) -> str:
     spps = [str(s) for s in settings["spp"]]
     wide = bool(settings.get("wide"))
-    cmd = f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
+    cmd = (f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
+           + (" --bands" if settings.get("bands") else ""))
     extra = ["film", "sampler", "floor", "background", "cone weight"] if wide else []
     head = (f"`{cmd}`: gaussian_cone (params {settings['params'] or 'default'}, "
             f"{'the drawn sampler' if wide else 'multijitter'}) on scenes drawn from seed {settings['seed']}, "
@@ -242,6 +271,8 @@ def add_parser(sub):
                    "film's longer side)")
     s.add_argument("--wide", action="store_true", help="draw the rest of a config too: floor, background, film "
                    "aspect, sampler, camera aim and up axis, ambient, cone weight")
+    s.add_argument("--bands", action="store_true", help="a transfer function of one or two narrow bands of "
+                   "values (a material's boundary as a thin shell) instead of the histogram's default ramp")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     add_results_options(s, None, 0.012, ", rendered here", what="scenes")
@@ -260,9 +291,9 @@ def _cmd(args) -> int:
     if bad:
         raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
     params = parse_defines(args.define)
-    out = Path(args.out) if args.out else results_dir(args.seed, args.wide)
+    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands)
     rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, out,
-                 resume=not args.fresh, wide=args.wide)
+                 resume=not args.fresh, wide=args.wide, bands=args.bands)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params, "wide": args.wide}))
+                              "params": params, "wide": args.wide, "bands": args.bands}))
     return 0

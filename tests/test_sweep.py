@@ -1,5 +1,6 @@
 """volcone sweep: scenes drawn from a seed on the unused data sets, scaled to their optical depth; resumable."""
 import math
+import numpy as np
 
 import pytest
 
@@ -119,3 +120,20 @@ def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes():
     some = draw_for(2, ["tooth", "stent"], wide=True)
     assert [c.name for c, _ in some] == ["tooth_w2", "stent_w2"]
     assert all(c.to_dict() == full[c.name] for c, _ in some)
+
+
+def test_banded_draws_change_the_transfer_function_alone():
+    """``--bands`` draws a transfer function of narrow bands (a thin shell at a material's boundary) from a
+    generator of its own: the scene is otherwise the wide draw's, under its own name and results folder."""
+    from volcone.reference.sweep import draw_configs, results_dir
+
+    sets = ["marschner_lobb", "tooth", "neghip"]
+    wide, banded = draw_configs(4, sets, wide=True), draw_configs(4, sets, wide=True, bands=True)
+    assert [c.to_dict() for c, _ in banded] == [c.to_dict() for c, _ in draw_configs(4, sets, wide=True, bands=True)]
+    for (w, dw), (b, db) in zip(wide, banded):
+        assert b.name == w.name.replace("_w4", "_wb4") and dw == db
+        assert b.camera == w.camera and b.lighting == w.lighting and b.surfaces == w.surfaces
+        assert "auto" not in b.transfer or not b.transfer["auto"]
+        alpha = np.asarray(b.transfer["alpha"])
+        assert alpha[0] == 0 and alpha.max() > 0 and np.mean(alpha > 0) < 0.5  # bands, not a ramp
+    assert results_dir(4, True, True).parts[-3:] == ("wide", "bands", "seed4")

@@ -191,3 +191,22 @@ def test_default_transfer_function_from_the_histogram():
     assert tf.amounts[-1] == pytest.approx(0.75)
     const = default_for(Volume(data=np.full((2, 2, 2), 7.0, np.float32)))  # a constant volume still works
     assert np.all(np.diff(const.values) > 0)
+
+
+def test_banded_transfer_function_is_opaque_only_in_its_bands():
+    from volcone.transfer import banded_for, histogram_points
+
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.normal(-1000, 20, 4000), rng.normal(40, 20, 4000), rng.normal(1000, 30, 4000)])
+    vol = Volume(data=x.reshape(12, 10, 100).astype(np.float32), spacing_xyz=(1.0, 1.0, 1.0))
+    lo, t, hi = histogram_points(vol)
+    at = lambda f: t + f * (hi - t)  # noqa: E731 (a fraction of the tissue range as a value)
+    red, blue = [0.9, 0.2, 0.2], [0.2, 0.3, 0.9]
+    tf = banded_for(vol, [(0.5, 0.05, 0.6, red), (0.1, 0.2, 0.05, blue)], n_points=401)
+    sigma = tf.sigma_t(np.array([at(0.5), at(0.53), at(0.7), at(0.1), at(0.35), lo]))
+    peak = opacity_to_extinction(0.6)  # spacing 1: the opacity per voxel is the opacity per world unit
+    assert sigma[0] == pytest.approx(peak, rel=0.02) and sigma[2] == 0 and sigma[4] == 0 and sigma[5] == 0
+    assert 0 < sigma[1] < peak and sigma[3] == pytest.approx(opacity_to_extinction(0.05), rel=0.02)
+    # each band its own colour; where the bands overlap the more opaque one's
+    assert np.allclose(tf.albedo(np.array([at(0.5), at(0.1)])), [red, blue], atol=1e-6)
+    assert np.allclose(tf.albedo(np.array([at(0.47)])), [red], atol=1e-6)

@@ -291,21 +291,11 @@ def otsu_threshold(x: np.ndarray, bins: int = 256) -> float:
     return float(edges[int(np.argmax(between[:-1])) + 1])
 
 
-def default_for(volume, sample: int = 1 << 20) -> TransferFunction:
-    """A transfer function for a scan without one, from its histogram (the heuristic of ``volcone render
-    scan.nii.gz``):
-
-    1. the robust range [lo, hi]: the 0.5th and 99.5th percentiles of the values;
-    2. the threshold t: Otsu's split of the values in [lo, hi] (air / background against tissue);
-    3. control points lo, t, t + (hi - t) / 4, hi with opacity per voxel 0, 0, 0.04, 0.5 (the background
-       clear, the first quarter above t thin tissue, the top dense material such as bone near opaque) and
-       albedo from a warm tissue colour to an off-white, converted to opacity per world unit with the mean
-       voxel spacing, ``1 - (1 - a)^(1 / spacing)``.
-
-    Up to ``sample`` voxels (a regular subsample) are used for the statistics.
-    """
+def histogram_points(volume, sample: int = 1 << 20) -> tuple[float, float, float]:
+    """(lo, t, hi) of a scan's values: its robust range, the 0.5th and 99.5th percentiles, and Otsu's split
+    of the values in it (air / background against tissue), kept below 90 % of the range. Up to ``sample``
+    voxels (a regular subsample) are used."""
     data = np.asarray(getattr(volume, "data", volume))
-    spacing = float(np.mean(getattr(volume, "spacing_xyz", (1.0, 1.0, 1.0))))
     flat = data.reshape(-1)
     step = max(1, flat.size // sample)
     x = flat[::step].astype(np.float64)
@@ -315,7 +305,21 @@ def default_for(volume, sample: int = 1 << 20) -> TransferFunction:
         if not hi > lo:
             hi = lo + 1.0
     t = otsu_threshold(np.clip(x, lo, hi))
-    t = min(max(t, lo), lo + 0.9 * (hi - lo))
+    return lo, min(max(t, lo), lo + 0.9 * (hi - lo)), hi
+
+
+def default_for(volume, sample: int = 1 << 20) -> TransferFunction:
+    """A transfer function for a scan without one, from its histogram (the heuristic of ``volcone render
+    scan.nii.gz``):
+
+    1. the robust range [lo, hi] and the threshold t of :func:`histogram_points`;
+    2. control points lo, t, t + (hi - t) / 4, hi with opacity per voxel 0, 0, 0.04, 0.5 (the background
+       clear, the first quarter above t thin tissue, the top dense material such as bone near opaque) and
+       albedo from a warm tissue colour to an off-white, converted to opacity per world unit with the mean
+       voxel spacing, ``1 - (1 - a)^(1 / spacing)``.
+    """
+    spacing = float(np.mean(getattr(volume, "spacing_xyz", (1.0, 1.0, 1.0))))
+    lo, t, hi = histogram_points(volume, sample)
     values = np.array([lo, t, t + 0.25 * (hi - t), hi])
     if np.any(np.diff(values) <= 0):
         values = np.linspace(lo, hi, 4)
@@ -323,3 +327,24 @@ def default_for(volume, sample: int = 1 << 20) -> TransferFunction:
     alpha = 1.0 - np.power(1.0 - voxel_alpha, 1.0 / spacing)
     return TransferFunction(values=values, colors=np.array(DEFAULT_COLORS), kind="opacity", amounts=alpha,
                             name="default (histogram)")
+
+
+def banded_for(volume, bands, n_points: int = 129, sample: int = 1 << 20) -> TransferFunction:
+    """A transfer function of narrow bands of values, as a user isolates a material's boundary (an
+    iso-surface-like shell a voxel or two thick) or a tissue: each band ``(centre, half_width, voxel_alpha,
+    rgb)`` a tent of opacity per voxel ``voxel_alpha`` at ``centre``, falling to 0 at ``centre +- half_width``,
+    both fractions of the tissue range [t, hi] of :func:`histogram_points`; below t (the background) it
+    is clear. Where bands overlap the more opaque one holds, with its colour. Control points at ``n_points`` values over [lo, hi] and at each band's
+    centre and ends; opacity per
+    world unit by the mean voxel spacing, as :func:`default_for`."""
+    spacing = float(np.mean(getattr(volume, "spacing_xyz", (1.0, 1.0, 1.0))))
+    lo, t, hi = histogram_points(volume, sample)
+    corners = [t] + [t + (c + k * w) * (hi - t) for c, w, _, _ in bands for k in (-1.0, 0.0, 1.0)]
+    values = np.unique(np.clip(np.concatenate([np.linspace(lo, hi, n_points), corners]), lo, hi))
+    frac = (values - t) / (hi - t)
+    tents = np.array([a * np.clip(1.0 - np.abs(frac - c) / w, 0.0, None) for c, w, a, _ in bands]) * (frac >= 0)
+    top = np.argmax(tents, axis=0)
+    voxel_alpha = tents.max(axis=0)
+    colors = np.asarray([b[3] for b in bands], np.float64)[top]
+    alpha = 1.0 - np.power(1.0 - voxel_alpha, 1.0 / spacing)
+    return TransferFunction(values=values, colors=colors, kind="opacity", amounts=alpha, name="bands")
