@@ -183,7 +183,8 @@ def cell_directions(frame, theta, n, u, rotation):
 
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
-                       kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False):
+                       kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False,
+                       visible=None):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
@@ -195,7 +196,11 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     averages over the pixel's samples. ``max_dist``: the cone's length (world); from an apex inside the
     box each direction's samples end where it leaves the box (``reach``). ``outside``: the apex may lie
     outside the box (a surface point); the near field then runs only inside the box
-    (:func:`near_field_depth`), and from outside the samples run the whole ``max_dist``."""
+    (:func:`near_field_depth`), and from outside the samples run the whole ``max_dist``. ``visible(d)``
+    (Bool per lane): the surfaces' ray test along direction d; each sub-cone of a cone split from its apex
+    counts only where the test along its own sampled direction passes (a cone that splits further on, or
+    not at all, by the test along its one direction), and a cone all of whose directions are hidden is
+    not traced."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
@@ -260,11 +265,19 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
         near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
+        vis = None
+        if visible is not None:  # the ray tests first: a cone whose sub-cones the surfaces all hide is not traced
+            vis = [visible(d) for d in near]
+            active = _any_of(active, vis)
         acc = [near_depth(d) for d in near]
         far = near if far_sampled else dirs
         acc, last, prev = run(t.start, t.end, far, acc, [zero] * len(dirs), mi.Float(0.0))
-        return _average(acc, theta)
+        return _average(acc, theta, vis)
     d = axis if sample is None else cell_directions(frame, theta, 1, sample, None)[0]  # n = 1 takes no turn
+    vis = None
+    if visible is not None:  # sub-cones that split further on share the one direction's ray test
+        vis = visible(d)
+        active = mi.Bool(active) & vis
     if t.n_near == 0:
         tau0 = zero
     elif sample is None:
@@ -285,17 +298,28 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         else:
             acc, last = acc * 7, last * 7
         acc, last, prev = run(t.s7, t.end, sub_dirs(7), acc, last, prev)
-    return _average(acc, theta)
+    return _average(acc, theta, None if vis is None else [vis] * len(acc))
 
 
-def _average(acc, theta):
-    """Transmittance of the (split) cone from the sub-cones' optical depths (METHOD 1.7 weights)."""
-    if len(acc) == 1:
-        return dr.exp(-acc[0])
-    if len(acc) == 3:
-        return (dr.exp(-acc[0]) + dr.exp(-acc[1]) + dr.exp(-acc[2])) / 3
+def _any_of(active, masks):
+    out = mi.Bool(False)
+    for m in masks:
+        out |= m
+    return mi.Bool(active) & out
+
+
+def _average(acc, theta, vis=None):
+    """Transmittance of the (split) cone from the sub-cones' optical depths (METHOD 1.7 weights); ``vis``
+    (Bool per sub-cone) zeroes the sub-cones that a surface hides."""
+    e = [dr.exp(-a) for a in acc]
+    if vis is not None:
+        e = [dr.select(v, x, 0.0) for v, x in zip(vis, e)]
+    if len(e) == 1:
+        return e[0]
+    if len(e) == 3:
+        return (e[0] + e[1] + e[2]) / 3
     c7 = opaque(math.cos(SPLIT_TILT[7] * theta))
-    outer = dr.exp(-acc[1])
-    for a in acc[2:]:
-        outer += dr.exp(-a)
-    return (dr.exp(-acc[0]) + c7 * outer) / (1 + 6 * c7)
+    outer = e[1]
+    for x in e[2:]:
+        outer += x
+    return (e[0] + c7 * outer) / (1 + 6 * c7)

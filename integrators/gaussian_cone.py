@@ -193,6 +193,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - The same for the 12 sky cones of a surface point: every q-th, weighted q, the first drawn per
          pixel sample. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
          ``improved``: 1)
+     * - sphere_visibility
+       - |string|
+       - With surfaces beside the medium and ``cone_sampling``: ``sub_cone`` tests each sphere cone's
+         sub-cones against the surfaces along their own sampled directions, ``cone`` the whole cone along
+         one direction drawn in it (the visibility and the transmittance then averaged apart). A fish lying
+         on a floor under ``both`` (unseen, 64 px, 256 spp): 0.033 -> 0.018, its mean -1.9 % -> -0.5 %.
+         (Default: ``sub_cone``)
      * - sun_samples
        - |int|
        - With ``cone_sampling``: directions drawn in each sun's disk per surface point (a lattice shift of
@@ -250,12 +257,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
         cache = self.precomputed("light_cache_grid", None)
         return self.precomputed("pyramid")[0].nbytes + (cache.nbytes if cache is not None else 0)
 
-    def cone_T(self, b: GaussianConeSetup, kind, p, axis, half_angle_deg, max_dist, active, sample=None):
+    def cone_T(self, b: GaussianConeSetup, kind, p, axis, half_angle_deg, max_dist, active, sample=None,
+               visible=None):
         """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's)."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
-                                  o.split_near_field, b.occ, sample, o.sampled_axes)
+                                  o.split_near_field, b.occ, sample, o.sampled_axes, visible=visible)
 
     def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None, subset=None):
         """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);
@@ -270,9 +278,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if cache is not None and "shadow" in cache.textures:
             shadow, slot = cache.lookup("shadow", p), {i: k for k, i in enumerate(b.cached_suns)}
             sun_T = lambda i: shadow[slot[i]] if i in slot else None  # noqa: E731
-        cone_T = lambda *a: self.cone_T(b, *a, sample=sample)  # noqa: E731
+        cone_T = lambda *a, **k: self.cone_T(b, *a, sample=sample, **k)  # noqa: E731
         if surfaces is not None:
-            cone_T = surfaces.occluding(cone_T, sample)
+            cone_T = surfaces.occluding(cone_T, sample, self.options.sphere_visibility == "sub_cone")
         # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
         rotation = None if sample is None else sample[1] * (2 * math.pi)
         sun_dir = None if sample is None else lambda axis, ha: in_cone(axis, ha, sample)  # noqa: E731

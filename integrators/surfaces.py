@@ -21,6 +21,9 @@ approximation for glossy BSDFs, whose lobe is then sampled at the sky cones' axe
 The medium's own cones (its AO, sphere and shadow cones from points in the volume) are occluded by the
 surfaces with the same hard ray test, along a direction drawn inside the cone when the cone is sampled
 (``cone_sampling``), else along its axis: :meth:`SurfaceLighting.occluding` wraps the integrator's cone_T.
+A sphere cone (41 degrees wide) tests each of its sub-cones along its own sampled direction
+(``sphere_visibility``): one test for the whole cone, averaged apart from its transmittance, darkened a
+body lying on a floor, whose cones toward the floor are both hidden and, beside it, dense.
 
 Surfaces inside the medium's box (a cut plane, an isosurface mesh) need nothing else: the camera ray's
 march ends at the first one; a volume point's cone is multiplied by the ray test along its sampled
@@ -161,10 +164,14 @@ class SurfaceLighting:
         active = mi.Bool(active)
         return active & ~self.scene.ray_test(origin_ray, active)
 
-    def occluding(self, cone_T, sample=None):
+    def occluding(self, cone_T, sample=None, sphere_sub_cones=False):
         """The medium's cone_T(kind, p, axis, half_angle_deg, max_dist, active) times the surfaces' hard
-        visibility along the cone (a direction drawn inside it with ``sample``, else its axis)."""
+        visibility along the cone (a direction drawn inside it with ``sample``, else its axis); with
+        ``sphere_sub_cones`` a sphere cone's sub-cones each by a ray test along its own direction."""
         def T(kind, p, axis, half_angle_deg, max_dist, active):
+            if sphere_sub_cones and sample is not None and kind == "sphere":
+                return cone_T(kind, p, axis, half_angle_deg, max_dist, active,
+                              visible=lambda d: self.visible(mi.Ray3f(p, d), active))
             # the ray test first: a cone the surfaces hide is not traced
             seen = self.visible(mi.Ray3f(p, in_cone(axis, half_angle_deg, sample)), active)
             return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)

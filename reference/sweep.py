@@ -226,10 +226,10 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
         if progress:
             print(f"{cfg.name} ({row['model']}, depth {depth:.0f}): " + ", ".join(
                 f"{s} spp {e['rel_rmse']:.4f} (bias {e['bias']:+.4f})" for s, e in errs.items()), flush=True)
-    rows = [r for r in results.write() if r["config"] in {c.name for c, _ in drawn}]
+    every = results.write()  # the file's rows: a sweep of some data sets keeps the others' in sweep.md too
     with atomic_write(out / "sweep.md") as tmp:
-        Path(tmp).write_text(format_table(rows, settings))
-    return rows
+        Path(tmp).write_text(format_table(every, settings))
+    return [r for r in every if r["config"] in {c.name for c, _ in drawn}]
 
 
 def format_table(rows, settings) -> str:

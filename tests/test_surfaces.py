@@ -266,6 +266,28 @@ def test_floor_and_volume_against_volpath(lights):
         assert abs(bias) < tol and mae < 1.5 * noise + tol * R.mean()
 
 
+@pytest.mark.slow
+def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
+    """The cube's core lying on the floor (the floor at its bottom face, inside the medium's box) under the
+    sky, against volpath (max_depth 2): a sphere cone's sub-cones toward the floor are hidden and those
+    along it see the dense core beside them; tested per sub-cone (``sphere_visibility`` sub_cone) the core's
+    mean is within the reference's noise, tested once per cone (``cone``, the visibility and the
+    transmittance averaged apart) it is too dark. Measured at 48x48: +0.4 % against -1.3 % (-1.9 % on the
+    faces inside the core's rim)."""
+    extra = {"floor": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
+                       "to_world": _T()().translate([0, 0, -0.26]).scale(3)}}
+    scene = floor_scene(("sky",), res=48, extra=extra)
+    core = box_pixels(scene)
+    r1, r2 = (render_with(VOLPATH, scene, spp=2048, seed=s) for s in (1, 2))
+    ref = 0.5 * (r1 + r2)[core].mean()
+    noise = np.abs(r1[core] - r2[core]).mean() / 2 / ref / np.sqrt(core.sum())  # of the core's mean, about
+    bias = {v: render_with("gaussian_cone", scene, spp=512, hide_emitters=True, sphere_visibility=v)[core].mean()
+            / ref - 1 for v in ("sub_cone", "cone")}
+    print(f"core ({core.sum()} px): per sub-cone {bias['sub_cone']:+.4f}, per cone {bias['cone']:+.4f} "
+          f"(reference noise of the mean {noise:.4f})")
+    assert noise < 0.003 and abs(bias["sub_cone"]) < 0.008 and bias["cone"] < -0.009
+
+
 INSIDE = {"cut": {"cut": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
                           "to_world": None}},  # z = 0.02 over the box's whole section: through the core
           "ball": {"ball": {"type": "sphere", "radius": 0.1, "center": [-0.12, 0.12, 0.36],
@@ -293,7 +315,7 @@ def test_surfaces_inside_the_box_occlude_the_cones(inside, lights, monkeypatch):
     ref, ours = 0.5 * (r1 + r2), render_with("gaussian_cone", scene, spp=128, hide_emitters=True)
     bias = ours[core].mean() / ref[core].mean() - 1
     noise = np.abs(r1[core] - r2[core]).mean() / 2 / ref[core].mean()
-    monkeypatch.setattr(SurfaceLighting, "occluding", lambda self, cone_T, sample=None: cone_T)
+    monkeypatch.setattr(SurfaceLighting, "occluding", lambda self, cone_T, *a: cone_T)
     unoccluded = render_with("gaussian_cone", scene, spp=128, hide_emitters=True)[core].mean() / ref[core].mean() - 1
     print(f"{inside} {lights}: core ({core.sum()} px) mean {bias:+.4f} (reference noise {noise:.4f}), "
           f"without the cones' ray test {unoccluded:+.4f}")

@@ -47,6 +47,10 @@ def test_a_sweep_writes_its_rows_and_resumes_without_rendering_again(tmp_path, m
     monkeypatch.setattr(harness, "reference_for", no_render)
     again = sweep(3, ["marschner_lobb"], res=8, spp_list=(4,), ref_noise=0.2, out=tmp_path, progress=False)
     assert again == rows
+    monkeypatch.undo()  # a sweep of another data set into the folder returns its rows, and keeps the first's
+    other = sweep(3, ["neghip"], res=8, spp_list=(4,), ref_noise=0.2, out=tmp_path, progress=False)
+    md = (tmp_path / "sweep.md").read_text()
+    assert [r["config"] for r in other] == ["neghip_s3"] and "marschner_lobb_s3" in md and "neghip_s3" in md
 
 
 
