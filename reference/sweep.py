@@ -158,11 +158,13 @@ def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: 
 
 def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
-    data sets in the catalog's order (then any others named), so that a sweep of some of them renders the
-    same scenes under the same names as the full one, and resumes or replaces its rows, not other scenes';
-    only the wanted ones load their grids."""
+    data sets in the catalog's order, then over the configs' data sets in the catalog's order, so that a
+    sweep of some of them renders the same scenes under the same names as a sweep of all, and resumes or
+    replaces its rows, not other scenes'; only the wanted ones load their grids."""
+    from ..volumes import catalog
+
     unused = unused_datasets()
-    order = unused + [d for d in datasets if d not in unused]
+    order = unused + [d for d in catalog() if d not in unused]
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
             _drawn_tables(seed, order, wide, res, bands) if ds in wanted]

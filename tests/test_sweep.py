@@ -124,6 +124,9 @@ def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes():
     some = draw_for(2, ["tooth", "stent"], wide=True)
     assert [c.name for c, _ in some] == ["tooth_w2", "stent_w2"]
     assert all(c.to_dict() == full[c.name] for c, _ in some)
+    # the configs' data sets, after the unused ones: the same scene named alone or with others
+    (alone, _), = draw_for(2, ["foot"], wide=True)
+    assert alone.to_dict() == {c.name: c for c, _ in draw_for(2, ["bonsai", "foot"], wide=True)}["foot_w2"].to_dict()
 
 
 def test_banded_draws_change_the_transfer_function_alone():
