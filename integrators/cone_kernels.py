@@ -219,8 +219,9 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         return dirs if n == 3 else [axis] + dirs
 
     def near_depth(d):
-        """The near field along d, to the box edge or the cone's length."""
-        dist = pyr.box.ray_length(p, d, opaque(t.length))
+        """The near field along d, to the box edge or the cone's length (``max_dist`` where shorter than the
+        table's: a cone that ends at a light inside the box)."""
+        dist = pyr.box.ray_length(p, d, dr.minimum(opaque(t.length), max_dist))
         return near_field_depth(medium, p, d, t, dist, active, kappa, occ, pyr.box if outside else None)
 
     inside = mi.Bool(True) if not outside else pyr.box.bbox().contains(p)

@@ -213,7 +213,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
          (a sun in the sky image) turns into bright speckles. (Default: true)
      * - shadow_min_angle
        - |float|
-       - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light. (Default: 0.1)
+       - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light, a ``point`` or a
+         ``spot``. (Default: 0.1)
      * - emission_absorption
        - |bool|
        - No lighting at all (in-scattered radiance 1): the emission-absorption floor of the benchmark. (Default: false)
@@ -225,7 +226,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
     ``homogeneous``) inside a ``cube`` with a ``null`` BSDF; its phase function (``cone_phase``,
     ``isotropic``, ``hg``, ``blendphase`` of these); and its emitters: ``constant``/``envmap`` (ambient:
     the AO cone toward the eye for a ``cone_phase`` lobe, a sphere of cones for other lobes) and
-    ``directional``/``cone_light`` (a shadow cone toward each, weighted by the phase function toward it).
+    ``directional``/``cone_light`` (a shadow cone toward each, weighted by the phase function toward it)
+    and ``point``/``spot`` (a thin shadow cone toward the light, ending there; the radiance arriving, the
+    intensity x a spot's falloff / r^2, from the emitter itself).
     It computes volpath's single-scattering solution (``max_depth=2``) of that scene, with every
     transmittance toward a light replaced by the paper's Gaussian cone transparency, and refuses what it
     cannot represent with an error that names the plugin. Only what the scene needs is computed: no AO

@@ -71,6 +71,9 @@ def wanted_cones(lighting: Lighting, o: GaussianConeOptions) -> list:
     if lighting.traces_suns:
         for i, s in enumerate(lighting.suns):
             out.append((f"sun{i}", max(s.half_angle_deg, o.shadow_min_angle), o.shadow_split, lighting.L_sh))
+    if lighting.traces_lights:  # a light at a point subtends nothing: as thin as a directional light's cone
+        for j, _ in enumerate(lighting.lights):
+            out.append((f"light{j}", o.shadow_min_angle, o.shadow_split, lighting.L_sh))
     return out
 
 

@@ -5,12 +5,14 @@ At a shading point p seen from direction wi, the radiance scattered toward wi pe
     S(p, wi) = w_c L_env(wi) T_ao(p, wi)                       the cone_phase lobe: the AO cone toward the eye
              + sum_k w_k L_env(d_k) T_sph(p, d_k)              the rest of the phase function: a sphere of cones
              + sum_suns P_s p(wi, l_s) T_sun(p, l_s)           one shadow cone per sun, weighted by the phase
+             + sum_lights L_j(p) p(wi, l_j) T_j(p, l_j)        one toward each light at a point, to the light
 
 (:class:`~.scene_lighting.AmbientLobes` holds w_c and the sphere cones d_k, w_k; a :class:`~.scene_lighting.Sun`
-holds l_s and P_s, its radiance integrated over its solid angle). The integrators differ only in the cone
+holds l_s and P_s, its radiance integrated over its solid angle; a :class:`~.scene_lighting.PointLight`'s
+emitter gives l_j, its distance and L_j(p), the radiance arriving unoccluded). The integrators differ only in the cone
 transmittance T, which they pass in as a callback ``cone_T(kind, p, axis, half_angle_deg, max_dist, active)``,
-``kind`` being ``"ao"``, ``"sphere"`` or ``"sun<i>"`` and ``max_dist`` the cone's length, the occlusion or
-shadow distance (the callback ends the cone at the medium's box: gaussian_cone each sub-cone where its own
+``kind`` being ``"ao"``, ``"sphere"``, ``"sun<i>"`` or ``"light<j>"`` and ``max_dist`` the cone's length, the
+occlusion or shadow distance, or the distance to a light at a point if shorter (the callback ends the cone at the medium's box: gaussian_cone each sub-cone where its own
 direction leaves it); pbrt-v4's majorant march with its callback is the model. Cones are only traced where
 they can matter: none of length 0 (the light is then unoccluded), none toward a sun where the phase
 function is zero.
@@ -24,7 +26,8 @@ import mitsuba as mi
 import numpy as np
 
 from .medium import Box, opaque
-from .scene_lighting import AmbientLobes, MediumGrid, Sun, UnsupportedSceneError, medium_grid, scene_lights
+from .scene_lighting import (AmbientLobes, MediumGrid, PointLight, Sun, UnsupportedSceneError, medium_grid,
+                             scene_lights)
 
 
 def env_radiance(env, d, active):
@@ -44,18 +47,19 @@ def phase_value(medium, p, wi, wo, active):
 
 @dataclass
 class SceneRead:
-    """The host-side reading of a scene: medium grid, environment emitter (or None) and suns."""
+    """The host-side reading of a scene: medium grid, environment emitter (or None), suns and lights at a point."""
 
     grid: MediumGrid
     env: object
     suns: list
+    lights: list = None
 
 
 def read_scene(scene, plugin: str, grid: MediumGrid | None = None) -> SceneRead:
     """Read the scene's medium (unless its ``grid`` is given) and lights; refusals name ``plugin``."""
     grid = grid if grid is not None else medium_grid(scene, plugin)
-    env, suns = scene_lights(scene, plugin)
-    return SceneRead(grid, env, suns)
+    env, suns, lights = scene_lights(scene, plugin)
+    return SceneRead(grid, env, suns, lights)
 
 
 class Lighting:
@@ -70,6 +74,7 @@ class Lighting:
                  lobes: AmbientLobes | None, filtered: dict | None = None):
         grid = read.grid
         self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
+        self.lights = list(read.lights or [])
         self.box = Box(grid.box_min, grid.box_max)
         self.filtered = dict(filtered or {})
         self.voxel = float(min(grid.spacing_xyz))
@@ -97,6 +102,19 @@ class Lighting:
     @property
     def traces_suns(self) -> bool:
         return bool(self.suns) and self.L_sh > 0
+
+    @property
+    def traces_lights(self) -> bool:
+        return bool(self.lights) and self.L_sh > 0
+
+    @staticmethod
+    def toward_light(light, p, active):
+        """(direction, distance, radiance arriving unoccluded) from p to a light at a point (its emitter's
+        ``sample_direction``: intensity x a spot's falloff / r^2; 0 outside a spot's cone)."""
+        it = dr.zeros(mi.Interaction3f)
+        it.p = p
+        ds, Li = light.emitter.sample_direction(it, mi.Point2f(0.5), active)
+        return ds.d, ds.dist, mi.Color3f(Li)
 
     def env_radiance(self, d, active):
         return env_radiance(self.env, d, active)
@@ -161,9 +179,13 @@ class Lighting:
         S = mi.Color3f(0.0)
         if self.env is not None:
             S += self.ambient(p, wi, active, cone_T, rotation, subset) if ambient is None else ambient
-        if not self.suns:
-            return S
         L_sh = opaque(self.L_sh)
+        for j, light in enumerate(self.lights):
+            d, dist, Li = self.toward_light(light, p, active)
+            pv = phase_value(self.medium, p, wi, d, active)
+            lit = active & (dr.max(pv * Li) > 0)
+            T = cone_T(f"light{j}", p, d, 0.0, dr.minimum(L_sh, dist), lit) if self.traces_lights else 1.0
+            S += dr.select(lit, Li * pv * T, 0.0)
         for i, s in enumerate(self.suns):
             d = mi.Vector3f(*(opaque(c) for c in s.to_light))
             wo = d if sun_dir is None or not s.half_angle_deg else sun_dir(d, s.half_angle_deg)
@@ -178,5 +200,5 @@ class Lighting:
         return S
 
 
-__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "Sun",
+__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "Sun", "PointLight",
            "AmbientLobes", "UnsupportedSceneError"]

@@ -49,6 +49,17 @@ class MediumGrid:
 
 
 @dataclass
+class PointLight:
+    """A light at a point (Mitsuba's ``point`` or ``spot``): its own ``sample_direction`` gives, at a shading
+    point, the direction toward it, its distance and the radiance arriving unoccluded (intensity x a spot's
+    falloff / r^2); its shadow cone is as thin as a directional light's and ends at the light."""
+
+    emitter: object
+    kind: str = "point"
+    name: str = ""
+
+
+@dataclass
 class Sun:
     """A distant light: direction *toward* the light, half-angle (deg), and radiance x solid angle (RGB)."""
 
@@ -75,9 +86,14 @@ class AmbientLobes:
     sphere_half_angle_deg: float = 0.0
 
 
-SUPPORTED_EMITTERS = ("constant", "envmap", "directional", "cone_light")
+#: lights at a point: their emitter's ``sample_direction`` gives the direction, the distance and the unoccluded
+#: radiance (intensity, a spot's falloff, 1 / r^2) at a shading point
+POSITIONAL_EMITTERS = ("point", "spot")
+SUPPORTED_EMITTERS = ("constant", "envmap", "directional", "cone_light") + POSITIONAL_EMITTERS
 #: the plugins that render opaque surfaces beside the medium (every other one refuses them by name)
 RENDERS_SURFACES = ("gaussian_cone",)
+#: the plugins that trace cones toward lights at a point (the others refuse them by name)
+LIGHTS_AT_POINTS = ("gaussian_cone",)
 
 
 def _plugin_name(obj) -> str:
@@ -315,10 +331,11 @@ def _rgb(params, key, default=1.0):
 
 
 def scene_lights(scene, plugin: str = "volcone"):
-    """(environment emitter or None, [Sun, ...]). Unsupported emitters are refused by name."""
+    """(environment emitter or None, [Sun, ...], [PointLight, ...]). Unsupported emitters are refused by name,
+    and lights at a point by the plugins not in :data:`LIGHTS_AT_POINTS`."""
     import mitsuba as mi
 
-    env, suns = None, []
+    env, suns, lights = None, [], []
     for e in scene.emitters():
         kind = _plugin_name(e)
         if kind in ("constant", "envmap"):
@@ -340,7 +357,11 @@ def scene_lights(scene, plugin: str = "volcone"):
             factor = 1.0 if th == 0 else 2 * (1 - math.cos(th)) / math.sin(th) ** 2
             suns.append(Sun(to_light=tuple(float(x) for x in -d), half_angle_deg=float(e.half_angle_deg),
                             power=tuple(float(x) * factor for x in irr), name=e.id() or "cone_light"))
+        elif kind in POSITIONAL_EMITTERS and plugin in LIGHTS_AT_POINTS:
+            lights.append(PointLight(emitter=e, kind=kind, name=e.id() or kind))
         else:
+            ok = [k for k in SUPPORTED_EMITTERS if plugin in LIGHTS_AT_POINTS or k not in POSITIONAL_EMITTERS]
+            more = (f" (lights at a point: {' or '.join(LIGHTS_AT_POINTS)})" if kind in POSITIONAL_EMITTERS else "")
             raise UnsupportedSceneError(f"{plugin}: emitter plugin {kind!r} ({e.id()}) is not supported; "
-                                        f"supported: {', '.join(SUPPORTED_EMITTERS)}")
-    return env, suns
+                                        f"supported: {', '.join(ok)}{more}")
+    return env, suns, lights

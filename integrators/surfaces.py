@@ -142,14 +142,14 @@ class SurfaceLighting:
     the cones traced from a surface point, and their direct lighting. See the module docstring."""
 
     def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
-                 sky_half_angle_deg: float, reach_max: float, sun_samples: int = 1):
+                 sky_half_angle_deg: float, reach_max: float, sun_samples: int = 1, light_half_angle: float = 0.1):
         self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
         self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
         box = lighting.box
         c = 0.5 * (np.array(box.min_xyz) + np.array(box.max_xyz))
         self.centre = mi.Point3f(*(opaque(x) for x in c))
         self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
-        self.reach_max, self.sun_samples = reach_max, sun_samples
+        self.reach_max, self.sun_samples, self.light_half_angle = reach_max, sun_samples, light_half_angle
 
     # ------------------------------------------------------------ rays
 
@@ -158,7 +158,7 @@ class SurfaceLighting:
         return self.scene.ray_intersect(ray, mi.RayFlags.All, mi.Bool(active))
 
     def visible(self, origin_ray, active):
-        """True where the ray (to infinity) meets no surface, False where inactive: the result masks the
+        """True where the ray (to its maxt) meets no surface, False where inactive: the result masks the
         cones traced behind it (``ray_test`` is False on inactive lanes, whose cones were traced for nothing:
         engine_cut 1.38x the time, scratch)."""
         active = mi.Bool(active)
@@ -169,6 +169,11 @@ class SurfaceLighting:
         visibility along the cone (a direction drawn inside it with ``sample``, else its axis); with
         ``sphere_sub_cones`` a sphere cone's sub-cones each by a ray test along its own direction."""
         def T(kind, p, axis, half_angle_deg, max_dist, active):
+            if kind.startswith("light"):  # a light at a point: a surface beyond it hides nothing
+                ray = mi.Ray3f(p, axis)
+                ray.maxt = max_dist * opaque(1 - 1e-4)
+                seen = self.visible(ray, active)
+                return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)
             if sphere_sub_cones and sample is not None and kind == "sphere":
                 return cone_T(kind, p, axis, half_angle_deg, max_dist, active,
                               visible=lambda d: self.visible(mi.Ray3f(p, d), active))
@@ -220,6 +225,16 @@ class SurfaceLighting:
             # a plane facing the sun receives E = L pi sin^2 = power (1 + cos) / 2 (Sun.power is L x solid angle)
             E = mi.Color3f(*(opaque(c * (1 + math.cos(math.radians(s.half_angle_deg))) / 2) for c in s.power))
             L += dr.select(lit, E * f * T, 0.0)
+        for j, light in enumerate(lt.lights):
+            d, dist, Li = lt.toward_light(light, si.p, active)
+            f = bsdf.eval(ctx, si, si.to_local(d), active)
+            lit = active & (dr.max(f * Li) > 0)
+            ray = si.spawn_ray(d)
+            ray.maxt = dist * opaque(1 - 1e-4)
+            lit &= self.visible(ray, lit)
+            reach = dr.minimum(self.reach(si.p, d, self.light_half_angle, lit), dist)
+            T = self.cone_T(f"surface_light{j}", si.p, d, reach, lit, None)
+            L += dr.select(lit, Li * f * T, 0.0)
         if lt.env is None:
             return L
         n = dr.select(si.wi.z < 0, -si.sh_frame.n, si.sh_frame.n)  # the side the camera sees
@@ -283,7 +298,8 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
         lt.filtered["surface_sky"] = integ.prefiltered_env(lt.env, "surface_sky", sky_ha, "uniform")
     sun_ha = [max(s.half_angle_deg, o.shadow_min_angle) for s in lt.suns]
     wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
-        [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)]
+        [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)] + \
+        [(f"surface_light{j}", o.shadow_min_angle, o.shadow_split) for j, _ in enumerate(lt.lights)]
     pyr, voxel = b.pyr, lt.voxel
     table_key = content_key(key, wanted, reach_max, pyr.sigma0, pyr.n_levels, *table_options(o), o.sky_r_sigma,
                             voxel)
@@ -309,7 +325,8 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
             return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
                                       o.split_near_field, b.occ, sample, o.sampled_axes, outside=True)
     return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
-                           sky_half_angle_deg=sky_ha, reach_max=reach_max, sun_samples=o.sun_samples)
+                           sky_half_angle_deg=sky_ha, reach_max=reach_max, sun_samples=o.sun_samples,
+                           light_half_angle=o.shadow_min_angle)
 
 
 __all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]

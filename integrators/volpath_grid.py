@@ -14,7 +14,7 @@ from .scene_lighting import UnsupportedSceneError, find_medium, grid_token, medi
 _PLUGIN = "volpath_grid"
 #: Emitters of the project's scenes: Mitsuba class name -> plugin name (``cone_light`` is recognized by its flag).
 _EMITTERS = {"ConstantBackgroundEmitter": "constant", "EnvironmentMapEmitter": "envmap",
-             "DirectionalEmitter": "directional"}
+             "DirectionalEmitter": "directional", "PointLight": "point", "SpotLight": "spot"}
 #: Ratio tracking plays Russian roulette below this transmittance (survival 1/4, as pbrt-v4).
 _RR_BELOW, _RR_SURVIVE = 0.05, 0.25
 #: Slack on the block bounds against float32 rounding of the trilinear lookups.
@@ -77,7 +77,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
 
     Computes the expectation of ``volpath`` with ``max_depth = 2`` for a scene of one ``heterogeneous`` or
     ``homogeneous`` medium inside a ``cube`` with a ``null`` BSDF (nothing else in the scene), any phase
-    function and the emitters ``constant``, ``envmap``, ``directional`` and ``cone_light``:
+    function and the emitters ``constant``, ``envmap``, ``directional``, ``cone_light``, ``point`` and ``spot``:
 
     .. math::
 
@@ -159,7 +159,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
             name = "cone_light" if getattr(e, "is_cone_light", False) else _EMITTERS.get(e.class_name())
             if name is None:
                 raise UnsupportedSceneError(f"{_PLUGIN}: emitter {e.class_name()} ({e.id()}) is not supported; "
-                                            "supported: constant, envmap, directional, cone_light")
+                                            "supported: constant, envmap, directional, cone_light, point, spot")
             if name in ("constant", "envmap"):
                 env = e
         grid = medium_grid(scene, _PLUGIN)

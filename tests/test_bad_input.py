@@ -346,9 +346,8 @@ GC = {"type": "gaussian_cone", "hide_emitters": True}
 
 
 UNSUPPORTED = [
-    ("point-light", lambda: _scene(lamp={"type": "point", "position": [0, 0, 5]}), ["emitter plugin 'point'",
-                                                                                     "supported: constant"]),
-    ("spot-light", lambda: _scene(lamp={"type": "spot"}), ["emitter plugin 'spot'", "supported"]),
+    ("projector", lambda: _scene(lamp={"type": "projector", "irradiance": 1.0}),
+     ["emitter plugin 'Projector'", "supported: constant", "point, spot"]),
     ("area-light", lambda: _scene(box={"emitter": {"type": "area"}}), ["emitter plugin 'area'", "supported"]),
     ("diffuse-bsdf", lambda: _scene(box={"bsdf": {"type": "diffuse"}}), ["BSDF", "only `null`"]),
     ("two-media", lambda: _scene(box2={"type": "sphere", "center": [3, 0, 0], "bsdf": {"type": "null"},
@@ -386,6 +385,17 @@ def test_unsupported_scene_contents_are_refused_by_name(case, build, words):
     msg = plugin_error(e.value)
     assert msg.startswith("gaussian_cone:"), mitsuba_message(e.value)[-600:]
     for w in words:
+        assert w in msg, (w, msg)
+
+
+@pytest.mark.parametrize("integrator", ["cone_mc", "voxel_cone", "sat", "slice_dos"])
+def test_the_peers_refuse_a_light_at_a_point_by_name(integrator):
+    """gaussian_cone traces cones toward ``point`` and ``spot`` lights; the peer methods do not, and say so."""
+    scene = _scene(lamp={"type": "point", "position": [0, 0, 5]})
+    with pytest.raises(Exception) as e:
+        render_with({"type": integrator}, scene, seed=1)
+    msg = plugin_error(e.value)
+    for w in (f"{integrator}:", "emitter plugin 'point'", "lights at a point: gaussian_cone"):
         assert w in msg, (w, msg)
 
 
@@ -480,7 +490,7 @@ CLI_CASES = [
     (["render", "tiny.toml", "--spp", "-1"], ["--spp", "-1", ">= 1"]),
     (["render", "bad.xml"], ["bad.xml", "line 1"]),
     (["render", "missing_vol.xml"], ["nope.vol", "does not exist"]),
-    (["render", "point.xml", "-i", "gaussian_cone"], ["emitter plugin 'point'", "supported"]),
+    (["render", "point.xml", "-i", "cone_mc"], ["emitter plugin 'point'", "supported"]),
     (["render", "unknown_data.toml"], ["unknown data set 'no_such_volume'", "known data sets"]),
     (["render", "truncated.toml"], ["t.raw", "size mismatch", "120 bytes"]),
     (["compare", "notexr.exr", "notexr.exr"], ["notexr.exr", "OpenEXR"]),

@@ -68,12 +68,12 @@ def test_refuses_unsupported_emitter_by_name():
 
     d = {"type": "scene", "slab": {"type": "cube", "bsdf": {"type": "null"},
                                    "interior": {"type": "homogeneous", "sigma_t": 1.0}},
-         "lamp": {"type": "point", "position": [0, 0, 5]},
+         "lamp": {"type": "projector", "irradiance": 1.0},
          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}}
     scene = mi.load_dict(d)
     with pytest.raises(Exception) as e:
         render_with("gaussian_cone", scene)
-    assert "emitter plugin 'PointLight'" in _chain(e.value) or "'point'" in _chain(e.value)
+    assert "emitter plugin 'Projector'" in _chain(e.value) and "point, spot" in _chain(e.value)
 
 
 def test_refuses_scene_without_medium():

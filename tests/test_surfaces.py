@@ -288,6 +288,66 @@ def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
     assert noise < 0.003 and abs(bias["sub_cone"]) < 0.008 and bias["cone"] < -0.009
 
 
+LAMPS = {"point": {"type": "point", "position": [0.6, -0.6, 1.2], "intensity": 3.0},
+         "spot": {"type": "spot", "cutoff_angle": 20.0, "beam_width": 15.0, "intensity": 6.0, "to_world": None}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("floor", [False, True], ids=["volume", "floor"])
+@pytest.mark.parametrize("lamp", list(LAMPS))
+def test_lights_at_a_point_against_volpath(lamp, floor):
+    """A ``point`` light above the cube and a ``spot`` (its falloff from the emitter itself), lighting the cube
+    alone or the cube and its floor, against volpath (max_depth 2). Measured at 32x32: means within 0.0-0.5 %,
+    the per-pixel error about the reference's noise."""
+    light = dict(LAMPS[lamp])
+    if lamp == "spot":
+        light["to_world"] = _T()().look_at(origin=[0.8, -0.8, 1.3], target=[0, 0, 0], up=[0, 0, 1])
+    scene = floor_scene((), res=32, extra={"lamp": light}, floor=floor)
+    r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
+    ref = 0.5 * (r1 + r2)
+    ours = render_with("gaussian_cone", scene, spp=256, hide_emitters=True)
+    seen = ref.mean(-1) > 0.02 * np.percentile(ref.mean(-1), 99)
+    R, O = ref[seen], ours[seen]
+    noise = np.abs(r1[seen] - r2[seen]).mean() / 2 / R.mean()  # a pixel's, about
+    bias, mae = O.mean() / R.mean() - 1, np.abs(O - R).mean() / R.mean()
+    print(f"{lamp} {'floor' if floor else 'volume'} ({seen.sum()} px): mean {bias:+.4f}, MAE {mae:.4f} "
+          f"(reference noise {noise:.4f})")
+    assert abs(bias) < 0.015 and mae < 1.3 * noise + 0.005
+
+
+@pytest.mark.slow
+def test_a_light_between_two_slabs_is_not_shadowed_by_the_far_one():
+    """A point light in the gap between two dense slabs inside the box: each slab's shadow cone ends at the
+    light (its near field too, which would otherwise run on through the other slab: -69 %),
+    against volpath (max_depth 2). Measured at 32x32: the mean within 1 %. (A light inside dense matter is
+    no test: the 1 / r^2 next to it gives both estimators a heavy tail, volpath's 2048-spp means spread 7 %.)"""
+    import mitsuba as mi
+
+    T = _T()
+    g = np.zeros((16, 16, 16, 1), np.float32)
+    g[3:6, 2:14, 2:14] = 6.0
+    g[10:13, 2:14, 2:14] = 6.0
+    scene = mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": T().look_at(origin=[2.6, -1.5, 1.0], target=[0, 0, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 4}},
+        "vol": {"type": "cube", "bsdf": {"type": "null"}, "to_world": T().scale(0.5),
+                "interior": {"type": "heterogeneous", "albedo": 0.8, "phase": {"type": "isotropic"},
+                             "sigma_t": {"type": "gridvolume", "grid": mi.VolumeGrid(g),
+                                         "to_world": T().translate([-0.5, -0.5, -0.5])}}},
+        "lamp": {"type": "point", "position": [0.0, 0.0, 0.0], "intensity": 0.3}})
+    r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
+    ref = 0.5 * (r1 + r2)
+    ours = render_with("gaussian_cone", scene, spp=256, hide_emitters=True)
+    seen = ref.mean(-1) > 0.02 * np.percentile(ref.mean(-1), 99)
+    bias = ours[seen].mean() / ref[seen].mean() - 1
+    spread = abs(r1[seen].mean() / r2[seen].mean() - 1) / 2
+    print(f"two slabs ({seen.sum()} px): mean {bias:+.4f} (the references' means {spread:.4f} apart)")
+    assert spread < 0.005 and abs(bias) < 0.02
+
+
 INSIDE = {"cut": {"cut": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
                           "to_world": None}},  # z = 0.02 over the box's whole section: through the core
           "ball": {"ball": {"type": "sphere", "radius": 0.1, "center": [-0.12, 0.12, 0.36],

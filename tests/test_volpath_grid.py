@@ -125,8 +125,14 @@ def _blob_grid(n=24, seed=2, peak=20.0):
 
 def _blob_scene(kind, res=12):
     """The blob in a unit cube seen obliquely. ``both``: sky + cone_light + blendphase(cone_phase, isotropic)
-    (the project's AO + shadows model); ``envmap``: an envmap + directional sun + hg phase."""
-    if kind == "both":
+    (the project's AO + shadows model); ``envmap``: an envmap + directional sun + hg phase; ``lamps``: a point
+    light and a spot, isotropic phase."""
+    if kind == "lamps":
+        phase = {"type": "isotropic"}
+        emitters = {"lamp": {"type": "point", "position": [1.2, -1.6, 1.4], "intensity": 12.0},
+                    "spot": {"type": "spot", "cutoff_angle": 25.0, "intensity": 20.0,
+                             "to_world": T().look_at(origin=[-2.0, 1.5, 2.0], target=[0, 0, 0], up=[0, 0, 1])}}
+    elif kind == "both":
         phase = {"type": "blendphase", "weight": 0.5, "phase_0": {"type": "cone_phase", "half_angle": 20.0},
                  "phase_1": {"type": "isotropic"}}
         emitters = {"sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.6, 0.8, 1.0]}},
@@ -156,7 +162,7 @@ def _blob_scene(kind, res=12):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind,hide,spp", [("both", True, 768), ("envmap", False, 128)])
+@pytest.mark.parametrize("kind,hide,spp", [("both", True, 768), ("envmap", False, 128), ("lamps", True, 1024)])
 def test_matches_volpath(kind, hide, spp):
     """Per-pixel z-scores of the means (channel means; both estimators' standard errors from 8 batches) and the
     image mean."""
@@ -248,7 +254,7 @@ def test_refuses_scenes_it_cannot_compute():
         mi.render(mi.load_dict(d), integrator=_grid(), spp=1)
     assert "volpath_grid:" in error_chain(e.value) and "cube" in error_chain(e.value)
 
-    d = slab_dict(1.0, 1.0, 0.5, {"type": "isotropic"}, {"lamp": {"type": "point", "position": [0, 0, 10]}})
+    d = slab_dict(1.0, 1.0, 0.5, {"type": "isotropic"}, {"lamp": {"type": "projector", "irradiance": 1.0}})
     with pytest.raises(Exception) as e:
         mi.render(mi.load_dict(d), integrator=_grid(), spp=1)
     assert "volpath_grid: emitter" in error_chain(e.value) and "supported: constant" in error_chain(e.value)
