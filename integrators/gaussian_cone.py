@@ -157,8 +157,11 @@ class GaussianConeIntegrator(VolconeIntegrator):
          (the paper); false: the near field, or nothing, covers that interval. (Default: preset's)
      * - pyramid_mode
        - |string|
-       - ``opacity`` (the paper: filter 1 - exp(-tau), then -ln(1 - .)) or ``extinction`` (filter tau
-         itself). (Default: preset's)
+       - ``opacity`` (the paper: filter 1 - exp(-tau), then -ln(1 - .)), ``extinction`` (filter tau
+         itself) or ``geometric`` (per level the geometric mean of the two: for transfer functions of
+         narrow bands, whose thin dense shells opacity filtering lets a cone see through; unseen banded
+         scenes at 256 spp 0.031-0.054 -> 0.011-0.027, but the configs' ramps 1.0-1.4x the error).
+         (Default: preset's)
      * - amplitude
        - |string|
        - Per-sample factor: ``paper`` (2 (p_r sigma / r)^2) or ``unit`` (exact for homogeneous media).

@@ -130,7 +130,7 @@ _READERS = {
     "sky_stride": ("int", dict(lo=1, hi=64)),
     "sun_samples": ("int", dict(lo=1, hi=16)),
     "env_prefilter": ("bool", {}),
-    "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction"))),
+    "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction", "geometric"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
     "amplitude": ("choice", dict(allowed=("paper", "unit"))),

@@ -24,6 +24,10 @@ outside the box, so values near the border drop toward 0.
   the TF alpha read as opacity per unit length, with tau = -ln(1 - alpha). Every level is filtered in
   opacity and then converted with tau_s = -ln(1 - min(v, 1 - 1e-7)).
 * mode "extinction": f_in = sigma_t, with no conversion (better for presets: linear, mass-preserving).
+* mode "geometric": per level the geometric mean of the two modes' tau_s, which lies between them: a thin
+  dense sheet, whose opacity averaged over a Gaussian wider than it is that of a sparse cloud (a cone that
+  crosses it sees through at e^-1 per voxel of its thickness, however dense), keeps more of its depth; a
+  surface the Gaussian only partly covers is over-counted less than by extinction filtering (Jensen).
 
 Separable implementation. Trilinear interpolation is a tensor product of 1D hat functions, the
 inside-box test is a product of per-axis tests, and w(k) = w1(kx) w1(ky) w1(kz). So the 343-tap
@@ -201,7 +205,8 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
     spacing_xyz: input voxel size (x, y, z) in world units.
     base_voxel: target level-0 voxel size (world units). The default is min(spacing_xyz). The actual
         size per axis is world_size / ceil(world_size / base_voxel), to fit the box exactly.
-    mode: "opacity" (paper: filter 1 - exp(-sigma_t), then -ln(1 - .)) or "extinction" (filter sigma_t).
+    mode: "opacity" (paper: filter 1 - exp(-sigma_t), then -ln(1 - .)), "extinction" (filter sigma_t) or
+        "geometric" (their geometric mean per level).
     n_levels: number of levels. The default adds levels until the max dim is <= 2, at most 12.
     sigma0: level-0 Gaussian width in world units (default: base_voxel). The cone table must use the
         same sigma0.
@@ -223,8 +228,8 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
         raise ValueError(f"{where}: spacing_xyz must be 3 numbers > 0, got {spacing_xyz!r}") from None
     if spacing.shape != (3,) or not np.all(np.isfinite(spacing) & (spacing > 0)):
         raise ValueError(f"{where}: spacing_xyz must be 3 finite numbers > 0, got {spacing_xyz!r}")
-    if mode not in ("opacity", "extinction"):
-        raise ValueError(f"{where}: mode must be 'opacity' or 'extinction', got {mode!r}")
+    if mode not in ("opacity", "extinction", "geometric"):
+        raise ValueError(f"{where}: mode must be 'opacity', 'extinction' or 'geometric', got {mode!r}")
     if n_levels is not None and (isinstance(n_levels, bool) or not isinstance(n_levels, (int, np.integer))
                                  or not 1 <= n_levels <= MAX_LEVELS):
         raise ValueError(f"{where}: n_levels must be None or an int in [1, {MAX_LEVELS}], got {n_levels!r}")
@@ -240,13 +245,21 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
 
     # opacity of a segment of `opacity_length` (the paper: one world unit, which is one voxel for its data)
     ol = 1.0 if opacity_length is None else float(opacity_length)
-    field = -np.expm1(-tau * ol) if mode == "opacity" else tau
-    values = []
-    for l, dims in enumerate(all_dims):
-        field = _filter(field, world, dims, s0 * 2.0 ** l)
-        values.append(field)
-    if mode == "opacity":
-        values = [(-np.log1p(-np.clip(v, 0.0, OPACITY_CLIP)) / ol).astype(np.float32) for v in values]
+
+    def filtered(field):
+        out = []
+        for l, dims in enumerate(all_dims):
+            field = _filter(field, world, dims, s0 * 2.0 ** l)
+            out.append(field)
+        return out
+
+    if mode == "extinction":
+        values = filtered(tau)
+    else:
+        values = [(-np.log1p(-np.clip(v, 0.0, OPACITY_CLIP)) / ol).astype(np.float32)
+                  for v in filtered(-np.expm1(-tau * ol))]
+        if mode == "geometric":
+            values = [np.sqrt(v * e).astype(np.float32) for v, e in zip(values, filtered(tau))]
     return Pyramid(
         levels=values,
         voxel_size_xyz=[tuple(float(w / d) for w, d in zip(world, dims)) for dims in all_dims],

@@ -136,6 +136,21 @@ def test_opacity_mode_below_filtered_extinction():
     assert np.mean(op) < 0.9 * np.mean(ex)
 
 
+def test_geometric_mode_lies_between_opacity_and_extinction():
+    """``geometric``: per level the geometric mean of the opacity and the extinction pyramids' tau_s (a thin
+    dense sheet keeps more of its depth than opacity filtering leaves it; partial coverage less than
+    extinction filtering over-counts); equal to both for a uniform medium."""
+    rng = np.random.default_rng(6)
+    tau = rng.exponential(1.0, size=(12, 12, 12)).astype(np.float32)
+    pyr = {m: build_pyramid(tau, (1.0, 1.0, 1.0), mode=m, n_levels=2) for m in ("opacity", "extinction", "geometric")}
+    for l in range(2):
+        op, ex, ge = (pyr[m].levels[l] for m in ("opacity", "extinction", "geometric"))
+        assert np.allclose(ge, np.sqrt(op * ex), rtol=1e-5, atol=1e-7)
+        assert np.all(op <= ge * (1 + 1e-5) + 1e-7) and np.all(ge <= ex * (1 + 1e-5) + 1e-7)
+    flat = build_pyramid(np.full((8, 8, 8), 0.7, np.float32), (1.0, 1.0, 1.0), mode="geometric", n_levels=1)
+    assert flat.levels[0][4, 4, 4] == pytest.approx(0.7, rel=1e-4)
+
+
 def _ramp_pyramid():
     nz, ny, nx = 4, 5, 6
     iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
