@@ -115,7 +115,7 @@ def test_a_wide_floor_under_a_sun_alone_has_the_sun_above_it():
     assert floors >= 5
 
 
-def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes():
+def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes(monkeypatch):
     """``volcone sweep tooth --seed 2`` renders tooth_s2 as the full sweep of seed 2 drew it (the draws run in
     sequence over all unused data sets), so its row is that scene's, resumed or replaced, not another's."""
     from volcone.reference.sweep import draw_configs, draw_for, unused_datasets
@@ -124,9 +124,13 @@ def test_a_sweep_of_some_data_sets_draws_the_full_sweeps_scenes():
     some = draw_for(2, ["tooth", "stent"], wide=True)
     assert [c.name for c, _ in some] == ["tooth_w2", "stent_w2"]
     assert all(c.to_dict() == full[c.name] for c, _ in some)
-    # the configs' data sets, after the unused ones: the same scene named alone or with others
-    (alone, _), = draw_for(2, ["foot"], wide=True)
-    assert alone.to_dict() == {c.name: c for c, _ in draw_for(2, ["bonsai", "foot"], wide=True)}["foot_w2"].to_dict()
+    # the configs' data sets, after the unused ones: the same draw named alone or with others (the tables
+    # compared, their grids not loaded)
+    from volcone.reference import sweep as sw
+
+    monkeypatch.setattr(sw, "_scaled", lambda ds, table, depth, seed, bands=None: (table, depth))
+    (alone, _), = sw.draw_for(2, ["foot"], wide=True)
+    assert alone == {t["name"]: t for t, _ in sw.draw_for(2, ["bonsai", "foot"], wide=True)}["foot_w2"]
 
 
 def test_banded_draws_change_the_transfer_function_alone():
