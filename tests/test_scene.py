@@ -89,6 +89,26 @@ def test_scene_dict_integrator_choices():
     assert (d["sensor"]["film"]["width"], d["sensor"]["film"]["height"]) == (24, 8)
 
 
+def test_a_point_light_instead_of_the_sun(tmp_path):
+    """``[lighting] point_light``: a ``point`` emitter that many box radii from the box's centre, lighting the
+    centre with ``sun_irradiance``; written to XML it renders as the dict scene does; gaussian_cone traces it."""
+    cfg = small(lighting={"model": "shadow", "point_light": [1.0, -2.0, 2.0], "sun_irradiance": 3.0})
+    d = scene_dict(cfg, resolution=RES)
+    assert d["sun"]["type"] == "point"
+    radius = 0.5 * float(np.linalg.norm(world_of("vis_male")))
+    pos = np.array(d["sun"]["to_world"].matrix, float).reshape(4, 4)[:3, 3]
+    assert np.allclose(pos, np.array([1.0, -2.0, 2.0]) * radius)
+    assert d["sun"]["intensity"]["value"][0] == pytest.approx(3.0 * 9.0 * radius ** 2)
+    path = write_scene_xml(cfg, tmp_path / "pt", spp=2, resolution=RES, integrator="volpath")
+    a, b = render(mi.load_file(str(path))), render(mi.load_dict(scene_dict(cfg, spp=2, resolution=RES,
+                                                                          integrator="volpath")))
+    assert a.max() > 0 and np.allclose(a, b)
+    img = np.array(mi.render(mi.load_dict(scene_dict(cfg, spp=4, resolution=RES)), spp=4))
+    assert np.all(np.isfinite(img)) and img.max() > 0
+    with pytest.raises(ConfigError, match=r"point_light.*centre"):
+        small(lighting={"point_light": [0, 0, 0]})
+
+
 def test_no_emitter_when_switched_off():
     d = scene_dict(small(lighting={"model": "both", "ambient": 0.0, "sun_irradiance": 0.0}), resolution=RES)
     assert "ambient" not in d and "sun" not in d

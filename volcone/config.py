@@ -29,7 +29,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                "resolution": [512, 512], "target": [0.0, 0.0, 0.0], "sampler": "multijitter"},
     "lighting": {"model": "ao", "ambient": 1.0, "ao_half_angle": 20.0, "sun_direction": [-0.5, -0.3, -1.0],
                  "sun_half_angle": 2.0, "sun_irradiance": 4.0 * math.pi, "cone_weight": 0.5,
-                 "hide_emitters": True},
+                 "hide_emitters": True,
+                 # instead of the sun: a `point` light here (box radii from the box's centre), its intensity
+                 # such that the irradiance at the centre is sun_irradiance
+                 "point_light": None},
     "cone": {},  # passed through to the gaussian_cone integrator as XML parameters
     "reference": {"spp_per_batch": 64, "max_spp": 4096, "target_rel_noise": 0.0},
     # opaque diffuse surfaces beside the medium (gaussian_cone and volpath render them): a floor under the
@@ -188,6 +191,11 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
     li["sun_direction"] = _check_vec(w("lighting", "sun_direction"), li["sun_direction"], 3)
     if sum(x * x for x in li["sun_direction"]) == 0:
         raise ConfigError(f"{w('lighting', 'sun_direction')}: must not be the zero vector")
+    if li["point_light"] is not None:
+        li["point_light"] = _check_vec(w("lighting", "point_light"), li["point_light"], 3)
+        if sum(x * x for x in li["point_light"]) == 0:
+            raise ConfigError(f"{w('lighting', 'point_light')}: the box's centre; accepted: any other point "
+                              "(box radii from the centre), its intensity is set by the irradiance there")
     if not isinstance(li["hide_emitters"], bool):
         raise ConfigError(f"{w('lighting', 'hide_emitters')}: expected true or false, got {li['hide_emitters']!r}")
 

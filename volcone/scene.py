@@ -4,7 +4,8 @@ The volume occupies the box [-W/2, W/2] (W = dims x spacing, world units) as the
 medium of a ``cube`` with a ``null`` BSDF. The lighting models (see README, "The model"):
 
 - ``ao``: ``constant`` emitter (radiance ``ambient``) and phase ``cone_phase`` (directional occlusion);
-- ``shadow``: ``cone_light`` (a sun of ``sun_half_angle``) and phase ``isotropic``;
+- ``shadow``: ``cone_light`` (a sun of ``sun_half_angle``), or a ``point`` light at ``point_light``, and phase
+  ``isotropic``;
 - ``both``: both emitters and a ``blendphase`` of ``cone_phase`` (weight ``cone_weight``) and ``isotropic``.
 """
 from __future__ import annotations
@@ -146,11 +147,19 @@ def _phase_dict(li: dict) -> dict:
             "phase_1": {"type": "isotropic"}}
 
 
-def _emitter_dicts(li: dict) -> dict:
+def _emitter_dicts(li: dict, radius: float) -> dict:
+    """The config's lights; ``radius``: half the box's diagonal (world), the unit of ``point_light``."""
     em = {}
     if li["model"] in ("ao", "both") and li["ambient"] > 0:
         em["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": [li["ambient"]] * 3}}
-    if li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0:
+    if li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0 and li.get("point_light") is not None:
+        pos = np.asarray(li["point_light"], float) * radius
+        intensity = li["sun_irradiance"] * float(pos @ pos)  # E = I / r^2 at the box's centre
+        import mitsuba as mi
+
+        em["sun"] = {"type": "point", "to_world": mi.ScalarTransform4d().translate(pos.tolist()),
+                     "intensity": {"type": "rgb", "value": [intensity] * 3}}
+    elif li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0:
         em["sun"] = {"type": "cone_light", "direction": _normalize(li["sun_direction"]).tolist(),
                      "half_angle": li["sun_half_angle"],
                      "irradiance": {"type": "rgb", "value": [li["sun_irradiance"]] * 3}}
@@ -222,7 +231,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
                                            "to_world": grid_to_world},
                                 "phase": _phase_dict(cfg.lighting)}},
     }
-    scene.update(_emitter_dicts(cfg.lighting))
+    scene.update(_emitter_dicts(cfg.lighting, 0.5 * float(np.linalg.norm(w))))
     scene.update(surface_dicts(cfg, w, up))
     if integrator is not None:
         scene["integrator"] = integrator_dict(cfg, integrator)
