@@ -64,10 +64,30 @@ def _unit(v) -> list:
     return [x / n for x in v]
 
 
-def results_dir(seed: int, wide: bool = False, bands: bool = False) -> Path:
+def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False) -> Path:
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
-    draws, ``bands/`` for the banded transfer functions (``wide/bands/`` for both)."""
-    return RESULTS.joinpath(*(["wide"] if wide else []), *(["bands"] if bands else []), f"seed{seed}")
+    draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights (nested in that
+    order)."""
+    parts = [n for n, on in (("wide", wide), ("bands", bands), ("lamps", lamps)) if on]
+    return RESULTS.joinpath(*parts, f"seed{seed}")
+
+
+def draw_lamp(rng: random.Random, up) -> list:
+    """A point light's position for ``[lighting] point_light``: 1.2-3 box radii from the box's centre, in a
+    random direction of the upper half about ``up`` (half the draws within a radius and a half: close
+    enough that its 1 / r^2 falls off across the box)."""
+    up = _unit(up)
+    while True:
+        v = [rng.gauss(0.0, 1.0) for _ in range(3)]
+        n = math.sqrt(sum(x * x for x in v))
+        if n > 1e-6:
+            break
+    v = [x / n for x in v]
+    along = sum(a * b for a, b in zip(v, up))
+    if along < 0:
+        v = [a - 2 * along * b for a, b in zip(v, up)]
+    r = rng.uniform(1.2, 1.5) if rng.random() < 0.5 else rng.uniform(1.5, 3.0)
+    return [r * x for x in v]
 
 
 def draw_bands(rng: random.Random) -> list:
@@ -110,19 +130,24 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 
-def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False):
+def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False, lamps: bool = False):
     """(data set, config table, optical depth, bands or None) per data set, in the order of the draws: cheap
     (no grids), so that the draws of data sets not wanted can be made just to keep the sequence. The wide
     draws and the bands come from generators of their own: the other draws stay those of earlier sweeps."""
     rng = random.Random(seed)
     rng_wide = random.Random(f"wide {seed}")
     rng_bands = random.Random(f"bands {seed}")
-    tag = ("w" if wide else "s") + ("b" if bands else "")
+    rng_lamps = random.Random(f"lamps {seed}")
+    tag = ("w" if wide else "s") + ("b" if bands else "") + ("p" if lamps else "")
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
         table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{tag}{seed}")
         if wide:
             table = wide_table(table, rng_wide, res)
+        if lamps:  # the sun's place taken by a point light (the ao model has none: drawn all the same)
+            lamp = draw_lamp(rng_lamps, table["camera"].get("up", [0.0, 0.0, 1.0]))
+            if table["lighting"]["model"] != "ao":
+                table = {**table, "lighting": {**table["lighting"], "point_light": lamp}}
         yield ds, table, depth, (draw_bands(rng_bands) if bands else None)
 
 
@@ -148,15 +173,18 @@ def _scaled(ds: str, table: dict, depth: float, seed: int, bands=None):
     return cfg.replace(transfer={"density_scale": depth / od}), depth
 
 
-def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False) -> list:
+def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
+                 lamps: bool = False) -> list:
     """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
     with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), with ``bands``
-    a banded transfer function (:func:`draw_bands`) instead of the histogram's default."""
+    a banded transfer function (:func:`draw_bands`) instead of the histogram's default, with ``lamps`` a point
+    light (:func:`draw_lamp`) instead of the sun."""
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, datasets, wide, res, bands)]
+            _drawn_tables(seed, datasets, wide, res, bands, lamps)]
 
 
-def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False) -> list:
+def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
+             lamps: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order, then over the configs' data sets in the catalog's order, so that a
     sweep of some of them renders the same scenes under the same names as a sweep of all, and resumes or
@@ -167,11 +195,11 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
     order = unused + [d for d in catalog() if d not in unused]
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, order, wide, res, bands) if ds in wanted]
+            _drawn_tables(seed, order, wide, res, bands, lamps) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
-          resume=True, progress=True, wide=False, bands=False) -> list[dict]:
+          resume=True, progress=True, wide=False, bands=False, lamps=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
     rows of these scenes."""
@@ -186,14 +214,16 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    out = Path(out) if out is not None else results_dir(seed, wide, bands)
+    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
     if wide:
         settings["wide"] = True
     if bands:
         settings["bands"] = True
-    drawn = draw_for(seed, datasets, wide, res, bands)
+    if lamps:
+        settings["lamps"] = True
+    drawn = draw_for(seed, datasets, wide, res, bands, lamps)
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -220,6 +250,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
                "sun_half_angle": li["sun_half_angle"], "camera": {k: cfg.camera[k] for k in
                                                                   ("azimuth", "elevation", "distance", "fov")},
                "ref_spp": ref.meta["spp"], "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "errors": errs}
+        if li.get("point_light") is not None:
+            row["point_light"] = li["point_light"]
         if wide:
             row.update(film=list(film), sampler=cfg.camera["sampler"], floor=bool(cfg.surfaces["floor"]),
                        background=not li["hide_emitters"], cone_weight=li["cone_weight"],
@@ -238,7 +270,7 @@ def format_table(rows, settings) -> str:
     spps = [str(s) for s in settings["spp"]]
     wide = bool(settings.get("wide"))
     cmd = (f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
-           + (" --bands" if settings.get("bands") else ""))
+           + (" --bands" if settings.get("bands") else "") + (" --lamps" if settings.get("lamps") else ""))
     extra = ["film", "sampler", "floor", "background", "cone weight"] if wide else []
     head = (f"`{cmd}`: gaussian_cone (params {settings['params'] or 'default'}, "
             f"{'the drawn sampler' if wide else 'multijitter'}) on scenes drawn from seed {settings['seed']}, "
@@ -255,8 +287,10 @@ def format_table(rows, settings) -> str:
             cells = [f"{r['film'][0]}x{r['film'][1]}", r["sampler"], "yes" if r["floor"] else "no",
                      "seen" if r["background"] else "hidden",
                      f"{r['cone_weight']:.2f}" if r["model"] == "both" else "-"] + cells
+        sun = f"{r['sun_half_angle']:g}" if r.get("point_light") is None else \
+            f"point at {math.sqrt(sum(x * x for x in r['point_light'])):.1f} radii"
         lines.append(f"| {r['config']} | {r['model']} | {r['max_optical_depth']:.0f} | {r['split']} | "
-                     f"{r['ao_half_angle']:g} / {r['sun_half_angle']:g} | " + " | ".join(cells) + " |")
+                     f"{r['ao_half_angle']:g} / {sun} | " + " | ".join(cells) + " |")
     worst = {s: max((r["errors"][s]["rel_rmse"] for r in rows if s in r["errors"]), default=math.nan) for s in spps}
     tail = "\nLargest error per spp: " + ", ".join(f"{s} spp {v:.4f}" for s, v in worst.items()) + "\n"
     return head + "\n".join(lines) + "\n" + tail
@@ -275,6 +309,7 @@ def add_parser(sub):
                    "aspect, sampler, camera aim and up axis, ambient, cone weight")
     s.add_argument("--bands", action="store_true", help="a transfer function of one or two narrow bands of "
                    "values (a material's boundary as a thin shell) instead of the histogram's default ramp")
+    s.add_argument("--lamps", action="store_true", help="a point light instead of the sun, 1.2-3 box radii out")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     add_results_options(s, None, 0.012, ", rendered here", what="scenes")
@@ -293,9 +328,9 @@ def _cmd(args) -> int:
     if bad:
         raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
     params = parse_defines(args.define)
-    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands)
+    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands, args.lamps)
     rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, out,
-                 resume=not args.fresh, wide=args.wide, bands=args.bands)
+                 resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params, "wide": args.wide, "bands": args.bands}))
+                              "params": params, "wide": args.wide, "bands": args.bands, "lamps": args.lamps}))
     return 0

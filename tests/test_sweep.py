@@ -148,3 +148,22 @@ def test_banded_draws_change_the_transfer_function_alone():
         alpha = np.asarray(b.transfer["alpha"])
         assert alpha[0] == 0 and alpha.max() > 0 and np.mean(alpha > 0) < 0.5  # bands, not a ramp
     assert results_dir(4, True, True).parts[-3:] == ("wide", "bands", "seed4")
+
+
+def test_lamp_draws_put_a_point_light_where_the_sun_was():
+    """``--lamps``: a point light 1.2-3 box radii out, above the box's centre about the up axis, instead of the
+    sun of the scenes that have one; the rest of the draw is the wide one's."""
+    from volcone.reference.sweep import draw_configs, results_dir
+
+    sets = ["marschner_lobb", "tooth", "neghip", "fuel"]
+    wide, lamps = draw_configs(6, sets, wide=True), draw_configs(6, sets, wide=True, lamps=True)
+    for (w, _), (l, _) in zip(wide, lamps):
+        assert l.name == w.name.replace("_w6", "_wp6") and l.camera == w.camera and l.transfer == w.transfer
+        p = l.lighting["point_light"]
+        if w.lighting["model"] == "ao":
+            assert p is None
+            continue
+        r = math.sqrt(sum(x * x for x in p))
+        assert 1.2 <= r <= 3.0 and sum(a * b for a, b in zip(p, w.camera["up"])) >= 0
+    assert any(c.lighting["point_light"] is not None for c, _ in lamps)
+    assert results_dir(6, True, False, True).parts[-3:] == ("wide", "lamps", "seed6")
