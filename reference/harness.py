@@ -8,6 +8,7 @@ from __future__ import annotations
 from volcone.config import DEFAULTS, Config
 
 _LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
+_LATER_LIGHTING_KEYS = ("point_light",)
 
 __all__ = ["reference_payload", "reference_for", "default_estimator", "scaled_keys"]
 
@@ -28,9 +29,10 @@ def reference_payload(cfg: Config, resolution) -> dict:
     d.pop("paper", None)
     d["camera"]["resolution"] = list(resolution)
     d["camera"].pop("sampler", None)  # references always use the independent sampler
-    for k in _LATER_TRANSFER_KEYS:  # keys added after references were cached: left out at their defaults,
-        if d["transfer"].get(k) == DEFAULTS["transfer"][k]:  # so the caches of existing configs stay valid
-            d["transfer"].pop(k, None)
+    for table, keys in (("transfer", _LATER_TRANSFER_KEYS), ("lighting", _LATER_LIGHTING_KEYS)):
+        for k in keys:  # keys added after references were cached: left out at their defaults,
+            if d[table].get(k) == DEFAULTS[table][k]:  # so the caches of existing configs stay valid
+                d[table].pop(k, None)
     return d
 
 

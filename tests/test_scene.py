@@ -107,6 +107,11 @@ def test_a_point_light_instead_of_the_sun(tmp_path):
     assert np.all(np.isfinite(img)) and img.max() > 0
     with pytest.raises(ConfigError, match=r"point_light.*centre"):
         small(lighting={"point_light": [0, 0, 0]})
+    # a key added after the committed references: left out of their key at its default, part of it when set
+    from volcone.reference.harness import reference_payload
+
+    assert "point_light" not in reference_payload(small(), RES)["lighting"]
+    assert reference_payload(cfg, RES)["lighting"]["point_light"] == [1.0, -2.0, 2.0]
 
 
 def test_no_emitter_when_switched_off():
