@@ -19,7 +19,7 @@ function is zero.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import drjit as dr
 import mitsuba as mi
@@ -52,7 +52,7 @@ class SceneRead:
     grid: MediumGrid
     env: object
     suns: list
-    lights: list = None
+    lights: list = field(default_factory=list)
 
 
 def read_scene(scene, plugin: str, grid: MediumGrid | None = None) -> SceneRead:
@@ -74,7 +74,7 @@ class Lighting:
                  lobes: AmbientLobes | None, filtered: dict | None = None):
         grid = read.grid
         self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
-        self.lights = list(read.lights or [])
+        self.lights = list(read.lights)
         self.box = Box(grid.box_min, grid.box_max)
         self.filtered = dict(filtered or {})
         self.voxel = float(min(grid.spacing_xyz))

@@ -55,7 +55,6 @@ class PointLight:
     falloff / r^2); its shadow cone is as thin as a directional light's and ends at the light."""
 
     emitter: object
-    kind: str = "point"
     name: str = ""
 
 
@@ -358,7 +357,7 @@ def scene_lights(scene, plugin: str = "volcone"):
             suns.append(Sun(to_light=tuple(float(x) for x in -d), half_angle_deg=float(e.half_angle_deg),
                             power=tuple(float(x) * factor for x in irr), name=e.id() or "cone_light"))
         elif kind in POSITIONAL_EMITTERS and plugin in LIGHTS_AT_POINTS:
-            lights.append(PointLight(emitter=e, kind=kind, name=e.id() or kind))
+            lights.append(PointLight(emitter=e, name=e.id() or kind))
         else:
             ok = [k for k in SUPPORTED_EMITTERS if plugin in LIGHTS_AT_POINTS or k not in POSITIONAL_EMITTERS]
             more = (f" (lights at a point: {' or '.join(LIGHTS_AT_POINTS)})" if kind in POSITIONAL_EMITTERS else "")

@@ -164,15 +164,19 @@ class SurfaceLighting:
         active = mi.Bool(active)
         return active & ~self.scene.ray_test(origin_ray, active)
 
+    def visible_within(self, ray, dist, active):
+        """:meth:`visible` along ``ray`` up to (just short of) ``dist``: toward a light at a point, which a
+        surface beyond it does not hide."""
+        ray.maxt = dist * opaque(1 - 1e-4)
+        return self.visible(ray, active)
+
     def occluding(self, cone_T, sample=None, sphere_sub_cones=False):
         """The medium's cone_T(kind, p, axis, half_angle_deg, max_dist, active) times the surfaces' hard
         visibility along the cone (a direction drawn inside it with ``sample``, else its axis); with
         ``sphere_sub_cones`` a sphere cone's sub-cones each by a ray test along its own direction."""
         def T(kind, p, axis, half_angle_deg, max_dist, active):
             if kind.startswith("light"):  # a light at a point: a surface beyond it hides nothing
-                ray = mi.Ray3f(p, axis)
-                ray.maxt = max_dist * opaque(1 - 1e-4)
-                seen = self.visible(ray, active)
+                seen = self.visible_within(mi.Ray3f(p, axis), max_dist, active)
                 return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)
             if sphere_sub_cones and sample is not None and kind == "sphere":
                 return cone_T(kind, p, axis, half_angle_deg, max_dist, active,
@@ -229,9 +233,7 @@ class SurfaceLighting:
             d, dist, Li = lt.toward_light(light, si.p, active)
             f = bsdf.eval(ctx, si, si.to_local(d), active)
             lit = active & (dr.max(f * Li) > 0)
-            ray = si.spawn_ray(d)
-            ray.maxt = dist * opaque(1 - 1e-4)
-            lit &= self.visible(ray, lit)
+            lit &= self.visible_within(si.spawn_ray(d), dist, lit)
             reach = dr.minimum(self.reach(si.p, d, self.light_half_angle, lit), dist)
             T = self.cone_T(f"surface_light{j}", si.p, d, reach, lit, None)
             L += dr.select(lit, Li * f * T, 0.0)

@@ -152,14 +152,16 @@ def _emitter_dicts(li: dict, radius: float) -> dict:
     em = {}
     if li["model"] in ("ao", "both") and li["ambient"] > 0:
         em["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": [li["ambient"]] * 3}}
-    if li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0 and li.get("point_light") is not None:
-        pos = np.asarray(li["point_light"], float) * radius
-        intensity = li["sun_irradiance"] * float(pos @ pos)  # E = I / r^2 at the box's centre
+    if li["model"] not in ("shadow", "both") or not li["sun_irradiance"] > 0:
+        return em
+    if li.get("point_light") is not None:
         import mitsuba as mi
 
+        pos = np.asarray(li["point_light"], float) * radius
+        intensity = li["sun_irradiance"] * float(pos @ pos)  # E = I / r^2 at the box's centre
         em["sun"] = {"type": "point", "to_world": mi.ScalarTransform4d().translate(pos.tolist()),
                      "intensity": {"type": "rgb", "value": [intensity] * 3}}
-    elif li["model"] in ("shadow", "both") and li["sun_irradiance"] > 0:
+    else:
         em["sun"] = {"type": "cone_light", "direction": _normalize(li["sun_direction"]).tolist(),
                      "half_angle": li["sun_half_angle"],
                      "irradiance": {"type": "rgb", "value": [li["sun_irradiance"]] * 3}}

@@ -334,9 +334,9 @@ def banded_for(volume, bands, n_points: int = 129, sample: int = 1 << 20) -> Tra
     iso-surface-like shell a voxel or two thick) or a tissue: each band ``(centre, half_width, voxel_alpha,
     rgb)`` a tent of opacity per voxel ``voxel_alpha`` at ``centre``, falling to 0 at ``centre +- half_width``,
     both fractions of the tissue range [t, hi] of :func:`histogram_points`; below t (the background) it
-    is clear. Where bands overlap the more opaque one holds, with its colour. Control points at ``n_points`` values over [lo, hi] and at each band's
-    centre and ends; opacity per
-    world unit by the mean voxel spacing, as :func:`default_for`."""
+    is clear. Where bands overlap the more opaque one holds, with its colour. Control points at
+    ``n_points`` values over [lo, hi] and at each band's centre and ends; opacity per world unit by the mean
+    voxel spacing, as :func:`default_for`."""
     spacing = float(np.mean(getattr(volume, "spacing_xyz", (1.0, 1.0, 1.0))))
     lo, t, hi = histogram_points(volume, sample)
     corners = [t] + [t + (c + k * w) * (hi - t) for c, w, _, _ in bands for k in (-1.0, 0.0, 1.0)]
