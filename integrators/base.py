@@ -9,14 +9,16 @@ This module is re-run for every Mitsuba variant (:func:`volcone.integrators.regi
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Callable
 
 import mitsuba as mi
 
 from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
+from .env_suns import env_without_suns
 from .keys import content_key, plugin_key
 from .lighting import Lighting, read_scene
-from .scene_lighting import ambient_lobes, check_grid_alignment, grid_token, medium_grid
+from .scene_lighting import EnvSky, Sun, ambient_lobes, check_grid_alignment, grid_token, medium_grid
 
 
 class Params:
@@ -116,18 +118,32 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         key, pins = token
         return self.cached("grid", key, lambda: (medium_grid(scene, self.plugin), pins))[0]
 
-    def prefiltered_env(self, env, kind: str, half_angle_deg: float, kernel: str, env_key: str | None = None):
+    def prefiltered_env(self, env, kind: str, half_angle_deg: float, kernel: str, env_key: str | None = None,
+                        sky=None):
         """The environment ``env`` prefiltered over cones of ``half_angle_deg`` (``kernel``: "cosine" or
         "uniform", :func:`~.env_filter.prefilter`) for the cones of ``kind``, cached on the environment's
-        content (``env_key``, its :func:`~.keys.plugin_key` if not given) and the cone."""
-        key = content_key(env_key or plugin_key(env), half_angle_deg, kernel)
-        return self.cached(f"env_{kind}", key, lambda: FilteredEnvironment(prefilter(env, half_angle_deg, kernel)))
+        content (``env_key``, its :func:`~.keys.plugin_key` if not given) and the cone; with ``sky`` (an
+        :class:`EnvSky`), its sky without the suns taken out of it."""
+        key = content_key(env_key or plugin_key(env), half_angle_deg, kernel, sky is not None)
+        source = env if sky is None else sky.residual
+        return self.cached(f"env_{kind}", key, lambda: FilteredEnvironment(prefilter(source, half_angle_deg, kernel)))
+
+    def env_sky(self, env) -> EnvSky:
+        """The environment's compact bright regions taken out as suns (:func:`~.env_suns.split_suns`), cached
+        on its content."""
+        def split():
+            residual, suns = env_without_suns(env)
+            return EnvSky(residual, [Sun(s.to_light, s.half_angle_deg, s.power, name=f"env_sun{k}")
+                                     for k, s in enumerate(suns)])
+        return self.cached("env_sky", plugin_key(env), split)
 
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
-                       prefilter_env: bool = True):
+                       prefilter_env: bool = True, env_suns: bool = False):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
         emitters); the grid's alignment check, the phase function's decomposition into lobes and the
-        environment prefiltered per kind of cone (``prefilter_env``) are cached on their content."""
+        environment prefiltered per kind of cone (``prefilter_env``) are cached on their content. With
+        ``env_suns`` (and ``prefilter_env``), an environment map's suns are lit as suns and its cones see
+        the rest of the sky (:mod:`~.env_suns`)."""
         read = read_scene(scene, self.plugin, self.medium_grid(scene))
         grid = read.grid
         self.cached("alignment", grid.key,
@@ -136,7 +152,13 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         if read.env is not None:
             lobes = self.cached("lobes", content_key(plugin_key(grid.medium.phase_function()), sphere_cones),
                                 lambda: ambient_lobes(grid.medium, sphere_cones, plugin=self.plugin))
-        filtered = {}
+        filtered, sky = {}, None
+        if prefilter_env and env_suns and needs_prefilter(read.env):
+            sky = self.env_sky(read.env)
+            if sky.suns:
+                read = replace(read, suns=list(read.suns) + sky.suns)
+            else:
+                sky = None
         if prefilter_env and lobes is not None and needs_prefilter(read.env):
             kinds = []
             if lobes.cone_weight > 0:
@@ -145,9 +167,9 @@ class VolconeIntegrator(mi.SamplingIntegrator):
                 kinds.append(("sphere", lobes.sphere_half_angle_deg, "uniform"))
             env_key = plugin_key(read.env)
             for kind, ha, kernel in kinds:
-                filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key)
+                filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key, sky)
         return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes,
-                        filtered=filtered)
+                        filtered=filtered, sky=sky)
 
     def aov_names(self):
         return []

@@ -57,12 +57,18 @@ def output_res(half_angle_deg: float) -> tuple[int, int]:
     return w, max(16, w // 2)
 
 
+def source_grid(env) -> np.ndarray:
+    """The environment's radiance on the :data:`SOURCE_RES` lat-long grid that :func:`prefilter` filters."""
+    return _env_on_grid(env, *SOURCE_RES)
+
+
 def prefilter(env, half_angle_deg: float, kind: str = "uniform", res=None, chunk: int = 256) -> np.ndarray:
-    """The environment convolved with a cone kernel: (height, width, 3) radiance on a lat-long grid."""
+    """The environment (an emitter, or its :func:`source_grid`) convolved with a cone kernel: (height,
+    width, 3) radiance on a lat-long grid."""
     if kind not in ("uniform", "cosine"):
         raise ValueError(f"env_filter: kind={kind!r}; accepted: 'uniform', 'cosine'")
     sw, sh = SOURCE_RES
-    L = _env_on_grid(env, sw, sh).reshape(-1, 3)
+    L = (env if isinstance(env, np.ndarray) else source_grid(env)).reshape(-1, 3)
     src, omega = latlong_directions(sw, sh)
     src, omega = src.reshape(-1, 3), omega.ravel()
     w, h = res or output_res(half_angle_deg)
@@ -105,4 +111,5 @@ def needs_prefilter(env) -> bool:
     return env is not None and "Constant" not in env.class_name()
 
 
-__all__ = ["prefilter", "FilteredEnvironment", "needs_prefilter", "latlong_directions", "output_res"]
+__all__ = ["prefilter", "source_grid", "FilteredEnvironment", "needs_prefilter", "latlong_directions",
+           "output_res"]

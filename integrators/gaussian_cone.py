@@ -214,6 +214,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - Light each cone with the environment's mean radiance over the cone (an ``envmap`` prefiltered per
          kind of cone, once per scene) instead of its radiance on the axis, which a compact bright region
          (a sun in the sky image) turns into bright speckles. (Default: true)
+     * - env_suns
+       - |bool|
+       - With ``env_prefilter``: an ``envmap``'s compact bright regions (a sun in the sky image: within 15
+         degrees, brighter than 20x the sky's median, 2 % of its power or more) are lit as suns, each by a
+         shadow cone of its size, and the cones see the rest of the sky (``integrators/env_suns.py``);
+         without it such a sun lights through the mean transmittance of its sphere cone's cell, and its
+         shadows are lost. (Default: true)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light, a ``point`` or a

@@ -25,6 +25,7 @@ class GaussianConeOptions:
     sky_stride: int = 12
     sun_samples: int = 2
     env_prefilter: bool = True
+    env_suns: bool = True
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
     opacity_length: str = "voxel"
@@ -130,6 +131,7 @@ _READERS = {
     "sky_stride": ("int", dict(lo=1, hi=64)),
     "sun_samples": ("int", dict(lo=1, hi=16)),
     "env_prefilter": ("bool", {}),
+    "env_suns": ("bool", {}),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction", "geometric"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),

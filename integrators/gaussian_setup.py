@@ -83,7 +83,8 @@ def prepare(integ, scene) -> GaussianConeSetup:
     o = integ.options
     lighting = integ.scene_lighting(scene, occlusion_distance=o.occlusion_distance,
                                     shadow_distance=o.shadow_distance, sphere_cones=o.sphere_cones,
-                                    prefilter_env=o.env_prefilter and not o.emission_absorption)
+                                    prefilter_env=o.env_prefilter and not o.emission_absorption,
+                                    env_suns=o.env_suns)
     grid = lighting.grid
     medium_key = content_key(grid.key, o.pyramid_resolution, o.pyramid_mode,
                              o.opacity_length, o.empty_space_block)

@@ -71,8 +71,9 @@ class Lighting:
     """
 
     def __init__(self, read: SceneRead, *, occlusion_distance: float, shadow_distance: float,
-                 lobes: AmbientLobes | None, filtered: dict | None = None):
+                 lobes: AmbientLobes | None, filtered: dict | None = None, sky=None):
         grid = read.grid
+        self.sky = sky  # an EnvSky: the environment's suns are among self.suns, its cones see sky.residual
         self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
         self.lights = list(read.lights)
         self.box = Box(grid.box_min, grid.box_max)

@@ -69,6 +69,15 @@ class Sun:
 
 
 @dataclass
+class EnvSky:
+    """An environment map with its suns taken out (:func:`.env_suns.split_suns`): the rest of its radiance on
+    the prefilter's source grid (h, w, 3), which the ambient cones see, and the suns, lit by shadow cones."""
+
+    residual: np.ndarray
+    suns: list
+
+
+@dataclass
 class AmbientLobes:
     """The phase function's response to an environment emitter, split into cones about ``wi``.
 

@@ -297,7 +297,7 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
     reach_max = _reach_max(surf_scene, lt)
     sky_ha = sky_half_angle_deg(n_sky)
     if o.env_prefilter and needs_prefilter(lt.env):  # the sky's mean over each sky cone (env_filter)
-        lt.filtered["surface_sky"] = integ.prefiltered_env(lt.env, "surface_sky", sky_ha, "uniform")
+        lt.filtered["surface_sky"] = integ.prefiltered_env(lt.env, "surface_sky", sky_ha, "uniform", sky=lt.sky)
     sun_ha = [max(s.half_angle_deg, o.shadow_min_angle) for s in lt.suns]
     wanted = ([("surface_sky", sky_ha, 3)] if lt.env is not None else []) + \
         [(f"surface_sun{i}", ha, o.shadow_split) for i, ha in enumerate(sun_ha)] + \

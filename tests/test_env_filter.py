@@ -13,13 +13,17 @@ def _sky(sun: bool, W=256, H=128):
     """A lat-long sky: a blue gradient, with a hazy sun of about 1.5 texels' radius (~2 degrees) if asked."""
     import mitsuba as mi
 
+    return mi.Bitmap(_sky_image(sun, W, H))
+
+
+def _sky_image(sun: bool, W=256, H=128):
     v = (np.arange(H) + 0.5) / H
     img = np.zeros((H, W, 3), np.float32)
     img[:] = (0.3 + 0.7 * (1 - v))[:, None, None] * np.array([0.6, 0.8, 1.0])
     if sun:
         yy, xx = np.mgrid[0:H, 0:W]
         img += (300.0 * np.exp(-((yy - 35) ** 2 + (xx - 70) ** 2) / (2 * 1.5 ** 2)))[..., None].astype(np.float32)
-    return mi.Bitmap(img)
+    return img
 
 
 def _env(sun: bool):
@@ -80,12 +84,28 @@ def _blob_scene(sun: bool, phase: dict, res=24):
                                          "to_world": T().translate([-1, -1, -1]) @ T().scale(2)}}}})
 
 
-# Measured (32x32, volpath 1024 spp, gaussian_cone 64 spp; relative RMSE on the object / mean ratio):
-# gradient sky iso 0.048 / 1.002, hg(0.4) 0.053 / 0.988; sky with a hazy sun: iso 0.092 / 1.026 filtered
-# against 0.400 / 1.071 on the cone axes, hg 0.117 / 0.983 against 0.431 / 0.791.
+def _sharp_sky():
+    """The gradient sky on a 1024 x 512 map with a sun of 3 x 3 texels (about half a degree) 35 degrees from the
+    zenith: the sun carries about a third of the sky's power."""
+    import mitsuba as mi
+
+    img = np.repeat(np.repeat(_sky_image(False), 4, 0), 4, 1)
+    img[140:143, 280:283] += 2e4
+    return mi.Bitmap(img)
+
+
+# Measured (24x24, volpath 2 x 512 spp, gaussian_cone 64 spp; relative RMSE on the object): hazy sun, iso
+# 0.037 with its sun taken out of the sky (`env_suns`), 0.094 lit through the sphere cones, 0.40 on the cone
+# axes (`env_prefilter` false); hg(0.4) 0.039 / 0.119 / 0.43; the half-degree sun (32x32, 2 x 1024 spp) 0.023
+# against 0.20 lit through the sphere cones. The gradient sky without a sun: iso 0.048, hg 0.053.
 @pytest.mark.slow
-@pytest.mark.parametrize("phase,limit", [({"type": "isotropic"}, 0.16), ({"type": "hg", "g": 0.4}, 0.2)])
-def test_sky_with_a_sun_against_volpath(phase, limit):
+@pytest.mark.parametrize("sky,phase,limit", [("hazy", {"type": "isotropic"}, 0.06), ("hazy", {"type": "hg", "g": 0.4}, 0.065),
+                                              ("sharp", {"type": "isotropic"}, 0.05)], ids=["hazy-iso", "hazy-hg", "sharp-iso"])
+def test_sky_with_a_sun_against_volpath(sky, phase, limit, monkeypatch):
+    import sys
+
+    if sky == "sharp":
+        monkeypatch.setattr(sys.modules[__name__], "_sky", lambda sun: _sharp_sky())
     scene = _blob_scene(True, phase)
     a = render_with(VOLPATH, scene, spp=512, seed=1)
     b = render_with(VOLPATH, scene, spp=512, seed=2)
@@ -93,13 +113,18 @@ def test_sky_with_a_sun_against_volpath(phase, limit):
     fg = ref.mean(-1) > 0.02 * np.percentile(ref.mean(-1), 99)
     m = ref[fg].mean()
     noise = np.sqrt((((a - b) / 2)[fg] ** 2).mean()) / m  # the reference's own relative noise
-    assert noise < 0.05, noise
+    assert noise < 0.035, noise
 
     def err(img):
-        return np.sqrt(((img - ref)[fg] ** 2).mean() - noise ** 2 * m ** 2) / m
+        return np.sqrt(max(((img - ref)[fg] ** 2).mean() - noise ** 2 * m ** 2, 0.0)) / m
 
-    filtered = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True)
-    on_axis = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True, env_prefilter=False)
-    assert err(filtered) < limit, (err(filtered), err(on_axis))
-    assert abs(filtered[fg].mean() / m - 1) < 0.05
-    assert err(on_axis) > 2 * err(filtered)  # the sun on a few cone axes is what the filter removes
+    with_suns = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True)
+    through_cells = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True, env_suns=False)
+    errs = (err(with_suns), err(through_cells))
+    print(f"{sky} {phase['type']}: with its sun {errs[0]:.4f}, through the sphere cones {errs[1]:.4f} "
+          f"(reference noise {noise:.4f})")
+    assert errs[0] < limit and abs(with_suns[fg].mean() / m - 1) < 0.03, errs
+    assert errs[1] > 2 * errs[0], errs  # the sun's shadow is what its own cone gives
+    if sky == "hazy" and phase["type"] == "isotropic":
+        on_axis = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True, env_prefilter=False)
+        assert err(on_axis) > 4 * errs[0]  # the sun on a few cone axes is what the filter removes

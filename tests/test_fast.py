@@ -158,5 +158,5 @@ def test_a_second_render_with_an_envmap_and_a_floor_rebuilds_nothing():
     integ = mi.load_dict(GC)
     render_with(integ, scene, spp=2)
     render_with(integ, scene, spp=2)
-    assert integ.builds["env_surface_sky"] == integ.builds["env_sphere"] == 1
+    assert integ.builds["env_surface_sky"] == integ.builds["env_sphere"] == integ.builds["env_sky"] == 1
     assert integ.builds["surface_scene"] == integ.builds["surface_tables"] == 1
