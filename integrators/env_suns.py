@@ -19,7 +19,7 @@ import numpy as np
 from scipy import ndimage
 
 __all__ = ["EnvSun", "split_suns", "env_without_suns", "SUN_RES", "SUN_THRESHOLD", "SUN_MAX_HALF_ANGLE_DEG",
-           "SUN_MIN_POWER"]
+           "SUN_MIN_POWER", "SUN_MAX_COUNT"]
 
 #: the lat-long grid (width, height) on which suns are found: texels of 0.35 degrees, so that a sun's size
 #: is its own down to that (a real sun is 0.27 degrees) rather than a texel of the prefilter's source grid
@@ -33,6 +33,9 @@ SUN_MAX_HALF_ANGLE_DEG = 15.0
 #: and only if it carries at least this fraction of the environment's power (less is lit well enough by
 #: the sphere of cones)
 SUN_MIN_POWER = 0.02
+#: at most this many suns, the most powerful ones (each costs a shadow cone per shading point); the others'
+#: light stays in the sky
+SUN_MAX_COUNT = 4
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -73,7 +76,8 @@ def _components(mask: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: float = SUN_THRESHOLD,
-               max_half_angle_deg: float = SUN_MAX_HALF_ANGLE_DEG, min_power: float = SUN_MIN_POWER):
+               max_half_angle_deg: float = SUN_MAX_HALF_ANGLE_DEG, min_power: float = SUN_MIN_POWER,
+               max_count: int = SUN_MAX_COUNT):
     """(residual sky (h, w, 3), [EnvSun, ...]) of an environment's radiance ``L`` (h, w, 3) on a lat-long grid
     whose texels have directions ``dirs`` (h, w, 3) and solid angles ``omega`` (h, w).
 
@@ -81,8 +85,9 @@ def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: fl
     ``max_half_angle_deg`` of its power's centroid and with at least ``min_power`` of the environment's
     power becomes a sun: its light above the threshold (per texel L (1 - t / Y), Y the texel's luminance)
     is the sun's power, its direction that light's centroid, its half-angle sqrt(2 <angle^2>) about it (the
-    uniform disk with the same second moment). The residual is L with that light taken out. Without such a
-    region the residual is L itself and the list is empty."""
+    uniform disk with the same second moment); of more than ``max_count`` such regions the most powerful.
+    The residual is L with the suns' light taken out. Without such a region the residual is L itself and
+    the list is empty."""
     L = np.asarray(L, np.float64)
     Y = np.maximum(L @ _LUMA, 0.0)
     total = float((Y * omega).sum())
@@ -93,7 +98,7 @@ def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: fl
         lit = Y > 0
         t = threshold * _weighted_median(Y[lit], omega[lit])
     lab, n = _components(Y > t)
-    residual, suns = L.copy(), []
+    found = []
     for r in np.unique(lab[lab > 0]):
         m = lab == r
         excess = L[m] * (1.0 - t / Y[m])[:, None]  # the light above the threshold, in the texel's colour
@@ -108,10 +113,13 @@ def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: fl
         # the texels' own extent: a region of one texel is as wide as the texel
         texel = np.degrees(np.sqrt(omega[m] / math.pi))
         half = float(np.sqrt(2.0 * (w * (ang ** 2 + 0.5 * texel ** 2)).sum() / w.sum()))
+        found.append((float(w.sum()), m, excess, EnvSun(tuple(float(x) for x in c), half,
+                                                        tuple(float(x) for x in (excess * omega[m][:, None]).sum(0)))))
+    found.sort(key=lambda f: -f[0])
+    residual = L.copy()
+    for _, m, excess, _ in found[:max_count]:
         residual[m] -= excess
-        suns.append(EnvSun(tuple(float(x) for x in c), half,
-                           tuple(float(x) for x in (excess * omega[m][:, None]).sum(0))))
-    return residual, suns
+    return residual, [f[3] for f in found[:max_count]]
 
 
 def _coarsen(L: np.ndarray, omega: np.ndarray, shape_hw) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from volcone.config import DEFAULTS, Config
 
 _LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
-_LATER_LIGHTING_KEYS = ("point_light",)
+_LATER_LIGHTING_KEYS = ("point_light", "sky")
 
 __all__ = ["reference_payload", "reference_for", "default_estimator", "scaled_keys"]
 

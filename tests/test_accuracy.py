@@ -23,6 +23,7 @@ pytestmark = pytest.mark.slow  # full-resolution volumes: a pyramid build per co
 CASES = {  # config: lighting model
     "vis_male": "ao", "engine": "shadow", "bonsai": "both",
     "vis_male_moderate": "ao", "engine_moderate": "shadow", "bonsai_moderate": "both",
+    "bonsai_sky": "both",  # the sky and its sun from an environment map
 }
 RES = (64, 64)
 #: samples per pixel (counts the multijitter sampler keeps; it rounds others up), each preset's so that its
@@ -39,7 +40,8 @@ def spp(name, preset) -> int:
 #: (config, preset) pairs against a threshold: paper and sampled on every config (for the comparison),
 #: improved and accurate on one config of each lighting model, dense and moderate between them
 _EXTRA = {"vis_male": "improved", "engine_moderate": "improved", "bonsai": "improved",
-          "vis_male_moderate": "accurate", "engine": "accurate", "bonsai_moderate": "accurate"}
+          "vis_male_moderate": "accurate", "engine": "accurate", "bonsai_moderate": "accurate",
+          "bonsai_sky": "improved"}
 MEASURED = [(c, p) for c in CASES for p in ("sampled", "paper", _EXTRA[c])]  # by config: one scene at a time
 
 #: the error at seed 0 plus the margin (3 sd of the error over seeds, seed_margin), rounded up to 1e-4; the
@@ -65,6 +67,10 @@ THRESHOLDS = {
     ("engine_moderate", "improved"): 0.1179,
     ("bonsai_moderate", "sampled"): 0.0206, ("bonsai_moderate", "paper"): 0.4386,
     ("bonsai_moderate", "accurate"): 0.2387,
+    # session 14, against a reference with 1 % noise on the object (0.25 % here): the sampled default's
+    # error on the object 0.021 (mean -1.0 %), 0.124 (-5.9 %) with the sky's sun lit through the sphere cones
+    # (env_suns false)
+    ("bonsai_sky", "sampled"): 0.0409, ("bonsai_sky", "paper"): 0.4760, ("bonsai_sky", "improved"): 0.0794,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x for every case
 #: (session 9: the references of the moderate configs and of bonsai were rendered on to 0.7-1.5 % noise on the

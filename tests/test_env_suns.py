@@ -107,3 +107,17 @@ def test_a_sun_of_one_texel_of_a_sharp_map_is_as_small_as_the_map_allows(texel):
     assert len(suns) == 1 and suns[0].half_angle_deg < 0.5, suns
     # the sun's power is the texel's radiance over its solid angle (Mitsuba's envmap interpolates bilinearly)
     assert np.mean(suns[0].power) == pytest.approx(3.0, rel=0.25)
+
+
+def test_of_many_suns_the_most_powerful_are_kept_and_the_rest_stays_in_the_sky():
+    d, om = _grid()
+    L = _gradient()
+    centres = [np.array([math.cos(a), math.sin(a), 0.3]) for a in np.linspace(0, 2 * math.pi, 6, endpoint=False)]
+    for k, c in enumerate(centres):
+        L = L + _blob(d, c / np.linalg.norm(c), 1.0, 300.0 * (k + 1))[..., None]
+    res, suns = split_suns(L, d, om, max_count=4)
+    assert len(suns) == 4
+    kept = sorted(int(np.argmax([np.dot(s.to_light, c / np.linalg.norm(c)) for c in centres])) for s in suns)
+    assert kept == [2, 3, 4, 5]
+    np.testing.assert_allclose(_power(res, om) + sum(np.asarray(s.power) for s in suns), _power(L, om), rtol=1e-9)
+    assert res.max() > 100  # the two faintest stay in the sky

@@ -32,7 +32,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                  "hide_emitters": True,
                  # instead of the sun: a `point` light here (box radii from the box's centre), its intensity
                  # such that the irradiance at the centre is sun_irradiance
-                 "point_light": None},
+                 "point_light": None,
+                 # "clear": instead of the constant ambient and the sun, a clear sky image holding the sun
+                 # (volcone/sky.py; model "both"): its mean radiance above the horizon `ambient`, the sun's
+                 # disk of `sun_half_angle` and `sun_irradiance` in it, toward -sun_direction
+                 "sky": "constant"},
     "cone": {},  # passed through to the gaussian_cone integrator as XML parameters
     "reference": {"spp_per_batch": 64, "max_spp": 4096, "target_rel_noise": 0.0},
     # opaque diffuse surfaces beside the medium (gaussian_cone and volpath render them): a floor under the
@@ -41,6 +45,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "surfaces": {"floor": False, "floor_gap": 0.05, "floor_size": 4.0, "floor_albedo": 0.5,
                  "mesh": None, "mesh_albedo": 0.5},
 }
+#: the sky of [lighting] sky: Mitsuba's `constant` (radiance `ambient`), or a clear sky image with the sun in it
+SKIES = ("constant", "clear")
 # Mitsuba's samplers, for the renders of the approximations; volpath references always use "independent"
 SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
 TOP_KEYS = ("name", "description", "paper") + tuple(DEFAULTS)
@@ -196,6 +202,16 @@ def from_dict(d: dict, source: str = "<dict>") -> Config:
         if sum(x * x for x in li["point_light"]) == 0:
             raise ConfigError(f"{w('lighting', 'point_light')}: the box's centre; accepted: any other point "
                               "(box radii from the centre), its intensity is set by the irradiance there")
+    if li["sky"] not in SKIES:
+        raise ConfigError(f"{w('lighting', 'sky')}: {li['sky']!r}; accepted: {list(SKIES)}")
+    if li["sky"] != "constant":
+        if li["model"] != "both" or li["point_light"] is not None:
+            raise ConfigError(f"{w('lighting', 'sky')}: {li['sky']!r} holds the sun in the sky image: accepted "
+                              "only with model = \"both\" and no point_light")
+        up = tables["camera"]["up"]
+        if not 0 < li["sun_half_angle"] < 30 or sum(a * b for a, b in zip(li["sun_direction"], up)) >= 0:
+            raise ConfigError(f"{w('lighting', 'sky')}: {li['sky']!r} needs the sun above the horizon (sun_direction "
+                              "pointing down, against camera.up) and sun_half_angle in (0, 30) degrees")
     if not isinstance(li["hide_emitters"], bool):
         raise ConfigError(f"{w('lighting', 'hide_emitters')}: expected true or false, got {li['hide_emitters']!r}")
 

@@ -147,8 +147,29 @@ def _phase_dict(li: dict) -> dict:
             "phase_1": {"type": "isotropic"}}
 
 
-def _emitter_dicts(li: dict, radius: float) -> dict:
-    """The config's lights; ``radius``: half the box's diagonal (world), the unit of ``point_light``."""
+#: the lat-long size (width, height) of a config's clear sky image: texels of 0.35 degrees
+SKY_RES = (1024, 512)
+
+
+def _clear_sky_dict(li: dict, up) -> dict:
+    """A config's ``sky = "clear"``: an ``envmap`` of :func:`.sky.clear_sky` (its up the camera's), the sun in it."""
+    import mitsuba as mi
+
+    from .sky import clear_sky, sky_to_world
+
+    to_sun = -_normalize(li["sun_direction"])
+    img = clear_sky(up, to_sun, *SKY_RES, sky_radiance=li["ambient"], sun_half_angle_deg=li["sun_half_angle"],
+                    sun_irradiance=li["sun_irradiance"])
+    m = np.eye(4)
+    m[:3, :3] = sky_to_world(up)
+    return {"type": "envmap", "bitmap": mi.Bitmap(img), "to_world": mi.ScalarTransform4d(m.tolist())}
+
+
+def _emitter_dicts(li: dict, radius: float, up=(0.0, 0.0, 1.0)) -> dict:
+    """The config's lights; ``radius``: half the box's diagonal (world), the unit of ``point_light``; ``up``:
+    the zenith of a clear sky."""
+    if li.get("sky", "constant") == "clear":
+        return {"ambient": _clear_sky_dict(li, up)}
     em = {}
     if li["model"] in ("ao", "both") and li["ambient"] > 0:
         em["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": [li["ambient"]] * 3}}
@@ -233,7 +254,7 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
                                            "to_world": grid_to_world},
                                 "phase": _phase_dict(cfg.lighting)}},
     }
-    scene.update(_emitter_dicts(cfg.lighting, 0.5 * float(np.linalg.norm(w))))
+    scene.update(_emitter_dicts(cfg.lighting, 0.5 * float(np.linalg.norm(w)), up))
     scene.update(surface_dicts(cfg, w, up))
     if integrator is not None:
         scene["integrator"] = integrator_dict(cfg, integrator)
@@ -414,11 +435,19 @@ def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=No
         vol = d["volume"]["interior"][name]
         grids[name] = vol.pop("grid")
         vol["filename"] = f"{name}.vol"
+    images = {}
+    for key, em in d.items():
+        if isinstance(em, dict) and em.get("type") == "envmap" and "bitmap" in em:
+            images[f"{key}.exr"] = em.pop("bitmap")
+            em["filename"] = f"{key}.exr"
     text = dict_to_xml(d, comment=f"volcone config {cfg.name} ({cfg.source})")  # before writing anything
     folder.mkdir(parents=True, exist_ok=True)
     for name, grid in grids.items():
         with atomic_write(folder / f"{name}.vol") as tmp:
             grid.write(str(tmp))
+    for name, bitmap in images.items():
+        with atomic_write(folder / name) as tmp:
+            bitmap.write(str(tmp))
     out = folder / "scene.xml"
     with atomic_write(out) as tmp:
         Path(tmp).write_text(text)
