@@ -14,6 +14,7 @@ from typing import Callable
 
 import mitsuba as mi
 
+from .cone_table import SPLIT_DIVISOR
 from .env_filter import FilteredEnvironment, needs_prefilter, prefilter
 from .env_suns import env_without_suns
 from .keys import content_key, plugin_key
@@ -138,12 +139,14 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         return self.cached("env_sky", plugin_key(env), split)
 
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
-                       prefilter_env: bool = True, env_suns: bool = False):
+                       prefilter_env: bool = True, env_suns: bool = False, sub_cone_radiance: bool = False):
         """The scene's :class:`~.lighting.Lighting`, read afresh (it holds the scene's own medium and
         emitters); the grid's alignment check, the phase function's decomposition into lobes and the
         environment prefiltered per kind of cone (``prefilter_env``) are cached on their content. With
         ``env_suns`` (and ``prefilter_env``), an environment map's suns are lit as suns and its cones see
-        the rest of the sky (:mod:`~.env_suns`)."""
+        the rest of the sky (:mod:`~.env_suns`); with ``sub_cone_radiance``, a sphere cone reads the sky
+        along each sub-cone's direction (prefiltered over half a sub-cone, kind ``sphere_sub``) and weights
+        each sub-cone's transmittance by it."""
         read = read_scene(scene, self.plugin, self.medium_grid(scene))
         grid = read.grid
         self.cached("alignment", grid.key,
@@ -165,6 +168,12 @@ class VolconeIntegrator(mi.SamplingIntegrator):
                 kinds.append(("ao", lobes.cone_half_angle_deg, "cosine"))
             if lobes.sphere_weights:
                 kinds.append(("sphere", lobes.sphere_half_angle_deg, "uniform"))
+            # along each sub-cone's own direction, where the lobe weighs all directions of a cell alike (the
+            # sub-cones' directions are uniform in the cone; an hg lobe's cone axis is its cell's phase-weighted
+            # mean direction, which the cone's mean radiance there stands for better: hg 0.4 under a hazy sun
+            # 0.030 -> 0.041 per sub-cone, isotropic 0.028 -> 0.013, scratch)
+            if lobes.sphere_weights and sub_cone_radiance and lobes.sphere_uniform:
+                kinds.append(("sphere_sub", lobes.sphere_half_angle_deg / SPLIT_DIVISOR[3] / 2, "uniform"))
             env_key = plugin_key(read.env)
             for kind, ha, kernel in kinds:
                 filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key, sky)

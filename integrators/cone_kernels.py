@@ -184,7 +184,7 @@ def cell_directions(frame, theta, n, u, rotation):
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
                        kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False,
-                       visible=None):
+                       visible=None, radiance=None):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
@@ -273,7 +273,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         acc = [near_depth(d) for d in near]
         far = near if far_sampled else dirs
         acc, last, prev = run(t.start, t.end, far, acc, [zero] * len(dirs), mi.Float(0.0))
-        return _average(acc, theta, vis)
+        return _average(acc, theta, vis, None if radiance is None else [radiance(d) for d in near])
     d = axis if sample is None else cell_directions(frame, theta, 1, sample, None)[0]  # n = 1 takes no turn
     vis = None
     if visible is not None:  # sub-cones that split further on share the one direction's ray test
@@ -299,7 +299,8 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         else:
             acc, last = acc * 7, last * 7
         acc, last, prev = run(t.s7, t.end, sub_dirs(7), acc, last, prev)
-    return _average(acc, theta, None if vis is None else [vis] * len(acc))
+    return _average(acc, theta, None if vis is None else [vis] * len(acc),
+                    None if radiance is None else [radiance(d)] * len(acc))
 
 
 def _any_of(active, masks):
@@ -309,12 +310,15 @@ def _any_of(active, masks):
     return mi.Bool(active) & out
 
 
-def _average(acc, theta, vis=None):
+def _average(acc, theta, vis=None, radiance=None):
     """Transmittance of the (split) cone from the sub-cones' optical depths (METHOD 1.7 weights); ``vis``
-    (Bool per sub-cone) zeroes the sub-cones that a surface hides."""
+    (Bool per sub-cone) zeroes the sub-cones that a surface hides; ``radiance`` (Color3f per sub-cone, the
+    radiance along its direction): the mean of radiance x transmittance over the sub-cones instead."""
     e = [dr.exp(-a) for a in acc]
     if vis is not None:
         e = [dr.select(v, x, 0.0) for v, x in zip(vis, e)]
+    if radiance is not None:
+        e = [L * x for L, x in zip(radiance, e)]
     if len(e) == 1:
         return e[0]
     if len(e) == 3:

@@ -221,6 +221,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
          shadow cone of its size, and the cones see the rest of the sky (``integrators/env_suns.py``);
          without it such a sun lights through the mean transmittance of its sphere cone's cell, and its
          shadows are lost. (Default: true)
+     * - sphere_radiance
+       - |string|
+       - Under an ``envmap``: ``sub_cone`` reads the sky along each sub-cone's sampled direction of a sphere
+         cone (prefiltered over half a sub-cone) and weights that sub-cone's transmittance by it; ``cone``
+         reads it once per cone (its mean over the cone). On ``configs/bonsai_sky.toml`` at 256 spp (64x64,
+         scratch) 0.0205 -> 0.0144 on the object. (Default: preset's; ``sub_cone`` for ``sampled``)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light, a ``point`` or a
@@ -271,12 +277,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
         return self.precomputed("pyramid")[0].nbytes + (cache.nbytes if cache is not None else 0)
 
     def cone_T(self, b: GaussianConeSetup, kind, p, axis, half_angle_deg, max_dist, active, sample=None,
-               visible=None):
-        """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's)."""
+               visible=None, radiance=None):
+        """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's); with
+        ``radiance(d)``, the mean of radiance x transmittance over its sub-cones' directions."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
-                                  o.split_near_field, b.occ, sample, o.sampled_axes, visible=visible)
+                                  o.split_near_field, b.occ, sample, o.sampled_axes, visible=visible,
+                                  radiance=radiance)
 
     def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None, subset=None):
         """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);

@@ -26,6 +26,7 @@ class GaussianConeOptions:
     sun_samples: int = 2
     env_prefilter: bool = True
     env_suns: bool = True
+    sphere_radiance: str = "sub_cone"
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
     opacity_length: str = "voxel"
@@ -67,15 +68,16 @@ PRESETS = {
     # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
     # (opacity_length="unit" keeps the per-world-unit variant).
     "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5,
-                     analytic_first=True, near_field=0.0, near_min=3.0, split_near_field=False,
-                     cone_sampling=False, sampled_axes=False, max_step_depth=math.inf, shading="steps",
-                     shading_points=1, sphere_stride=1, sky_stride=1),
+                     sphere_radiance="cone", analytic_first=True, near_field=0.0, near_min=3.0,
+                     split_near_field=False, cone_sampling=False, sampled_axes=False, max_step_depth=math.inf,
+                     shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
     "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5,
+                        sphere_radiance="cone",
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
                         shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
@@ -132,6 +134,7 @@ _READERS = {
     "sun_samples": ("int", dict(lo=1, hi=16)),
     "env_prefilter": ("bool", {}),
     "env_suns": ("bool", {}),
+    "sphere_radiance": ("choice", dict(allowed=("sub_cone", "cone"))),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction", "geometric"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),

@@ -84,7 +84,8 @@ def prepare(integ, scene) -> GaussianConeSetup:
     lighting = integ.scene_lighting(scene, occlusion_distance=o.occlusion_distance,
                                     shadow_distance=o.shadow_distance, sphere_cones=o.sphere_cones,
                                     prefilter_env=o.env_prefilter and not o.emission_absorption,
-                                    env_suns=o.env_suns)
+                                    env_suns=o.env_suns,
+                                    sub_cone_radiance=o.env_suns and o.sphere_radiance == "sub_cone")
     grid = lighting.grid
     medium_key = content_key(grid.key, o.pyramid_resolution, o.pyramid_mode,
                              o.opacity_length, o.empty_space_block)

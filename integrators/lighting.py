@@ -158,10 +158,16 @@ class Lighting:
         def cond(k, S):
             return active & (k < n)
 
+        per_sub_cone = "sphere_sub" in self.filtered
+
         def body(k, S):
             d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
-            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active)
             w = dr.gather(mi.Float, self.sph_w, k) * wq
+            if per_sub_cone:  # the sky's radiance along each sub-cone's direction, with its transmittance
+                LT = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active,
+                            radiance=lambda dd: self.cone_radiance("sphere_sub", dd, active))
+                return k + q, S + w * LT
+            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active)
             return k + q, S + w * self.cone_radiance("sphere", d, active) * T
 
         _, S = dr.while_loop((mi.UInt32(first), S), cond, body, labels=("k", "S"), label="sphere_cones")

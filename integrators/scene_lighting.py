@@ -92,6 +92,8 @@ class AmbientLobes:
     sphere_dirs: list = field(default_factory=list)
     sphere_weights: list = field(default_factory=list)
     sphere_half_angle_deg: float = 0.0
+    #: whether the sphere cones' part of the phase function is the same in every direction (isotropic)
+    sphere_uniform: bool = False
 
 
 #: lights at a point: their emitter's ``sample_direction`` gives the direction, the distance and the unoccluded
@@ -310,6 +312,7 @@ def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18, plugin: st
         lobes.sphere_dirs = [tuple(float(c) for c in d) for d in dirs]
         lobes.sphere_weights = [float(x) for x in w]
         lobes.sphere_half_angle_deg = math.degrees(math.acos(1 - 2 / sphere_cones))
+        lobes.sphere_uniform = bool(np.ptp(resid) <= 1e-3 * np.max(resid))
     return lobes
 
 

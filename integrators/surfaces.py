@@ -174,16 +174,16 @@ class SurfaceLighting:
         """The medium's cone_T(kind, p, axis, half_angle_deg, max_dist, active) times the surfaces' hard
         visibility along the cone (a direction drawn inside it with ``sample``, else its axis); with
         ``sphere_sub_cones`` a sphere cone's sub-cones each by a ray test along its own direction."""
-        def T(kind, p, axis, half_angle_deg, max_dist, active):
+        def T(kind, p, axis, half_angle_deg, max_dist, active, **kw):
             if kind.startswith("light"):  # a light at a point: a surface beyond it hides nothing
                 seen = self.visible_within(mi.Ray3f(p, axis), max_dist, active)
                 return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)
             if sphere_sub_cones and sample is not None and kind == "sphere":
                 return cone_T(kind, p, axis, half_angle_deg, max_dist, active,
-                              visible=lambda d: self.visible(mi.Ray3f(p, d), active))
+                              visible=lambda d: self.visible(mi.Ray3f(p, d), active), **kw)
             # the ray test first: a cone the surfaces hide is not traced
             seen = self.visible(mi.Ray3f(p, in_cone(axis, half_angle_deg, sample)), active)
-            return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen), 0.0)
+            return dr.select(seen, cone_T(kind, p, axis, half_angle_deg, max_dist, seen, **kw), 0.0)
         return T
 
     def reach(self, p, axis, half_angle_deg, active):

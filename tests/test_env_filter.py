@@ -95,9 +95,10 @@ def _sharp_sky():
 
 
 # Measured (24x24, volpath 2 x 512 spp, gaussian_cone 64 spp; relative RMSE on the object): hazy sun, iso
-# 0.037 with its sun taken out of the sky (`env_suns`), 0.094 lit through the sphere cones, 0.40 on the cone
-# axes (`env_prefilter` false); hg(0.4) 0.039 / 0.119 / 0.43; the half-degree sun (32x32, 2 x 1024 spp) 0.023
-# against 0.20 lit through the sphere cones. The gradient sky without a sun: iso 0.048, hg 0.053.
+# 0.022 with its sun taken out of the sky (`env_suns`) and the sky read per sub-cone (`sphere_radiance`),
+# 0.036 read per cone, 0.094 with the sun lit through the sphere cones, 0.40 on the cone axes (`env_prefilter`
+# false); hg(0.4) 0.039 / 0.119 / 0.43 (its sky read per cone); the half-degree sun 0.018 against 0.21 lit
+# through the sphere cones. The gradient sky without a sun (session 5): iso 0.048, hg 0.053.
 @pytest.mark.slow
 @pytest.mark.parametrize("sky,phase,limit", [("hazy", {"type": "isotropic"}, 0.06), ("hazy", {"type": "hg", "g": 0.4}, 0.065),
                                               ("sharp", {"type": "isotropic"}, 0.05)], ids=["hazy-iso", "hazy-hg", "sharp-iso"])
@@ -128,3 +129,5 @@ def test_sky_with_a_sun_against_volpath(sky, phase, limit, monkeypatch):
     if sky == "hazy" and phase["type"] == "isotropic":
         on_axis = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True, env_prefilter=False)
         assert err(on_axis) > 4 * errs[0]  # the sun on a few cone axes is what the filter removes
+        per_cone = render_with("gaussian_cone", scene, spp=64, seed=3, hide_emitters=True, sphere_radiance="cone")
+        assert err(per_cone) > 1.3 * errs[0]  # the sky's light and its transmittance vary together in a cell

@@ -80,7 +80,8 @@ def test_wide_or_faint_bright_regions_stay_in_the_sky():
 def test_two_suns_are_two_suns():
     d, om = _grid()
     a, b = np.array([0.0, 1.0, 0.3]), np.array([0.5, -0.5, 0.5])
-    L = _gradient() + (_blob(d, a / np.linalg.norm(a), 1.0, 400.0) + _blob(d, b / np.linalg.norm(b), 1.0, 800.0))[..., None]
+    blobs = _blob(d, a / np.linalg.norm(a), 1.0, 400.0) + _blob(d, b / np.linalg.norm(b), 1.0, 800.0)
+    L = _gradient() + blobs[..., None]
     res, suns = split_suns(L, d, om)
     assert len(suns) == 2
     np.testing.assert_allclose(_power(res, om) + sum(np.asarray(s.power) for s in suns), _power(L, om), rtol=1e-9)
