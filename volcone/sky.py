@@ -43,16 +43,19 @@ def sky_to_world(up) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)], 1)
 
 
-def texel_directions(width: int, height: int, rotation: np.ndarray, supersample: int = 1):
-    """(world directions (h s, w s, 3), solid angle of each (h s, w s)) of the map's (sub-)texel centres."""
-    h, w = height * supersample, width * supersample
-    t = (np.arange(h) + 0.5) / h * math.pi
-    p = (np.arange(w) + 0.5) / w * 2 * math.pi
-    st, ct = np.sin(t)[:, None], np.cos(t)[:, None]
-    local = np.stack(np.broadcast_arrays(st * np.sin(p)[None], ct, -st * np.cos(p)[None]), -1)
-    edges = np.linspace(0, math.pi, h + 1)
-    omega = (2 * math.pi / w) * (np.cos(edges[:-1]) - np.cos(edges[1:]))
-    return local @ rotation.T, np.broadcast_to(omega[:, None], (h, w)).copy()
+def _local(t, p):
+    """Mitsuba's envmap direction (local frame) at polar angle t and azimuth p (radians, broadcast)."""
+    st = np.sin(t)
+    return np.stack(np.broadcast_arrays(st * np.sin(p), np.cos(t), -st * np.cos(p)), -1)
+
+
+def texel_directions(width: int, height: int, rotation: np.ndarray):
+    """(world directions (h, w, 3), solid angle of each (h, w)) of the map's texel centres."""
+    t = (np.arange(height) + 0.5) / height * math.pi
+    p = (np.arange(width) + 0.5) / width * 2 * math.pi
+    edges = np.linspace(0, math.pi, height + 1)
+    omega = (2 * math.pi / width) * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    return _local(t[:, None], p[None]) @ rotation.T, np.broadcast_to(omega[:, None], (height, width)).copy()
 
 
 def clear_sky(up, to_sun, width: int = 1024, height: int = 512, sky_radiance: float = 1.0,
@@ -90,9 +93,15 @@ def clear_sky(up, to_sun, width: int = 1024, height: int = 512, sky_radiance: fl
     # the sun: each texel's mean of the disk's radiance over its sub-texels
     th = math.radians(sun_half_angle_deg)
     radiance = sun_irradiance / (math.pi * math.sin(th) ** 2)
-    ds, oms = texel_directions(width, height, rot, supersample)
-    inside = (ds @ sun) >= math.cos(th)
-    cover = (inside * oms).reshape(height, supersample, width, supersample).sum((1, 3)) / om
+    # sub-texels only where a texel may reach the disk (within it plus a texel's diagonal)
+    reach = th + math.hypot(math.pi / height, 2 * math.pi / width)
+    rows, cols = np.nonzero((d @ sun) >= math.cos(min(reach, math.pi)))
+    sub = (np.arange(supersample) + 0.5) / supersample
+    t = (rows[:, None, None] + sub[None, :, None]) * (math.pi / height)
+    p = (cols[:, None, None] + sub[None, None, :]) * (2 * math.pi / width)
+    inside = (_local(t, p) @ rot.T @ sun) >= math.cos(th)
+    cover = np.zeros((height, width))
+    cover[rows, cols] = (inside * np.sin(t)).sum((1, 2)) / (np.sin(t).sum((1, 2)) + 1e-30)
     if cover.sum() == 0:  # a disk smaller than every sub-texel: its power in the texel that holds it
         k = np.unravel_index(np.argmax(d @ sun), cover.shape)
         cover[k] = 2 * math.pi * (1 - math.cos(th)) / om[k]
