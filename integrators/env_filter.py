@@ -57,9 +57,10 @@ def output_res(half_angle_deg: float) -> tuple[int, int]:
     return w, max(16, w // 2)
 
 
-def source_grid(env) -> np.ndarray:
-    """The environment's radiance on the :data:`SOURCE_RES` lat-long grid that :func:`prefilter` filters."""
-    return _env_on_grid(env, *SOURCE_RES)
+def source_grid(env, res=SOURCE_RES) -> np.ndarray:
+    """The environment's radiance on a lat-long grid of ``res`` (width, height) texels, by default the
+    :data:`SOURCE_RES` grid that :func:`prefilter` filters."""
+    return _env_on_grid(env, *res)
 
 
 def prefilter(env, half_angle_deg: float, kind: str = "uniform", res=None, chunk: int = 256) -> np.ndarray:

@@ -57,22 +57,21 @@ def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
     return float(values[order][np.searchsorted(c, 0.5 * c[-1])])
 
 
-def _components(mask: np.ndarray) -> tuple[np.ndarray, int]:
-    """Connected regions of a lat-long mask (h, w), joined across the seam at phi = +-pi."""
+def _components(mask: np.ndarray) -> np.ndarray:
+    """Labels (h, w; 0 outside) of the connected regions of a lat-long mask, joined across the seam at
+    phi = +-pi."""
     lab, n = ndimage.label(mask, structure=np.ones((3, 3)))
-    if n:  # a region cut by the seam is one region: merge the labels that meet across it
-        parent = np.arange(n + 1)
+    parent = np.arange(n + 1)  # a region cut by the seam is one region: merge the labels that meet across it
 
-        def root(i):
-            while parent[i] != i:
-                i = parent[i]
-            return i
+    def root(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
 
-        for a, b in zip(lab[:, 0], lab[:, -1]):
-            if a and b and root(a) != root(b):
-                parent[root(a)] = root(b)
-        lab = np.vectorize(root)(lab) if np.any(parent != np.arange(n + 1)) else lab
-    return lab, n
+    for a, b in zip(lab[:, 0], lab[:, -1]):
+        if a and b and root(a) != root(b):
+            parent[root(a)] = root(b)
+    return np.array([root(i) for i in range(n + 1)])[lab]
 
 
 def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: float = SUN_THRESHOLD,
@@ -97,7 +96,7 @@ def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: fl
     if not t > 0:  # a sky dark over half the sphere: the median of its bright half
         lit = Y > 0
         t = threshold * _weighted_median(Y[lit], omega[lit])
-    lab, n = _components(Y > t)
+    lab = _components(Y > t)
     found = []
     for r in np.unique(lab[lab > 0]):
         m = lab == r
@@ -133,9 +132,9 @@ def _coarsen(L: np.ndarray, omega: np.ndarray, shape_hw) -> np.ndarray:
 def env_without_suns(env):
     """(the environment's radiance without its suns on :data:`.env_filter.SOURCE_RES` (h, w, 3), [EnvSun]):
     the suns found on the finer :data:`SUN_RES` grid, the rest averaged down to the prefilter's grid."""
-    from .env_filter import SOURCE_RES, _env_on_grid, latlong_directions
+    from .env_filter import SOURCE_RES, latlong_directions, source_grid
 
-    L = _env_on_grid(env, *SUN_RES)
+    L = source_grid(env, SUN_RES)
     dirs, omega = latlong_directions(*SUN_RES)
     residual, suns = split_suns(L, dirs, omega)
     return _coarsen(residual, omega, SOURCE_RES[::-1]), suns
