@@ -144,9 +144,9 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         emitters); the grid's alignment check, the phase function's decomposition into lobes and the
         environment prefiltered per kind of cone (``prefilter_env``) are cached on their content. With
         ``env_suns`` (and ``prefilter_env``), an environment map's suns are lit as suns and its cones see
-        the rest of the sky (:mod:`~.env_suns`); with ``sub_cone_radiance``, a sphere cone reads the sky
-        along each sub-cone's direction (prefiltered over half a sub-cone, kind ``sphere_sub``) and weights
-        each sub-cone's transmittance by it."""
+        the rest of the sky (:mod:`~.env_suns`); with ``sub_cone_radiance``, a sphere cone of an isotropic
+        lobe and the AO cone read the sky along each sub-cone's direction (prefiltered over half a sub-cone,
+        kinds ``sphere_sub``, ``ao_sub``) and weight each sub-cone's transmittance by it."""
         read = read_scene(scene, self.plugin, self.medium_grid(scene))
         grid = read.grid
         self.cached("alignment", grid.key,
@@ -174,6 +174,10 @@ class VolconeIntegrator(mi.SamplingIntegrator):
             # 0.030 -> 0.041 per sub-cone, isotropic 0.028 -> 0.013, scratch)
             if lobes.sphere_weights and sub_cone_radiance and lobes.sphere_uniform:
                 kinds.append(("sphere_sub", lobes.sphere_half_angle_deg / SPLIT_DIVISOR[3] / 2, "uniform"))
+            # the AO cone's sub-cones are cosine-weighted in the cone as its lobe is: along each one's direction
+            # too (bonsai_sky at 256 spp 0.0145 -> 0.0124, scratch)
+            if lobes.cone_weight > 0 and sub_cone_radiance:
+                kinds.append(("ao_sub", lobes.cone_half_angle_deg / SPLIT_DIVISOR[3] / 2, "uniform"))
             env_key = plugin_key(read.env)
             for kind, ha, kernel in kinds:
                 filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key, sky)

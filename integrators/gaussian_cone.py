@@ -187,14 +187,23 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
      * - sphere_stride
        - |int|
-       - With ``shading=sampled``: trace every q-th cone of the sphere of cones at each shading point,
-         weighted q, the first drawn per pixel sample and the shading points of one sample taking successive
-         subsets (unbiased against all ``sphere_cones``, at 1/q of their cost); 1 traces them all.
-         (Default: 4; ``paper`` and ``improved``: 1)
+       - With ``shading=sampled``: trace 1/q of the cones of the sphere of cones at each shading point,
+         drawn per pixel sample by ``ambient_selection``, each weighted by its inverse probability, the
+         shading points of one sample taking successive subsets (unbiased against all ``sphere_cones``, at
+         1/q of their cost); 1 traces them all. (Default: 4; ``paper`` and ``improved``: 1)
+     * - ambient_selection
+       - |string|
+       - How the subsets of ``sphere_stride`` and ``sky_stride`` are drawn, by systematic sampling of the
+         cones with probabilities in proportion to: ``radiance``, the lobe's weight over each cone (for a
+         surface's sky cones, their equal cosine-weighted cells) times the environment's mean luminance
+         there (9/10 of it; the rest by the weight alone); ``weight``, the weight alone (for an isotropic
+         lobe every q-th cone). Under a constant sky the two are the same. Under a sky image the subsets'
+         noise then comes from the transmittances alone: bonsai_sky 0.0347 -> 0.0317 at 16 spp (128x128,
+         the same time). (Default: ``radiance``)
      * - sky_stride
        - |int|
-       - The same for the 12 sky cones of a surface point: every q-th, weighted q, the first drawn per
-         pixel sample. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
+       - The same for the 12 sky cones of a surface point: 1/q of them, drawn per pixel sample by
+         ``ambient_selection``. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
          ``improved``: 1)
      * - sphere_visibility
        - |string|
@@ -223,10 +232,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
          shadows are lost. (Default: true)
      * - sphere_radiance
        - |string|
-       - Under an ``envmap``: ``sub_cone`` reads the sky along each sub-cone's sampled direction of a sphere
-         cone (prefiltered over half a sub-cone) and weights that sub-cone's transmittance by it; ``cone``
-         reads it once per cone (its mean over the cone). On ``configs/bonsai_sky.toml`` at 256 spp (64x64,
-         scratch) 0.0205 -> 0.0144 on the object. (Default: preset's; ``sub_cone`` for ``sampled``)
+       - Under an ``envmap`` whose suns ``env_suns`` took out: ``sub_cone`` reads the sky along each
+         sub-cone's sampled direction of a sphere cone of an isotropic lobe and of the AO cone (prefiltered
+         over half a sub-cone) and weights that sub-cone's transmittance by it; ``cone`` reads it once per
+         cone (its mean over the cone). On ``configs/bonsai_sky.toml`` at 256 spp (64x64, scratch) 0.0205
+         -> 0.0144 on the object for the sphere cones, and 0.0145 -> 0.0124 (128x128) for the AO cone as
+         well. (Default: preset's; ``sub_cone`` for ``sampled``)
      * - shadow_min_angle
        - |float|
        - Half-angle in degrees of the cone traced toward a ``directional`` (delta) light, a ``point`` or a
@@ -306,7 +317,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
         rotation = None if sample is None else sample[1] * (2 * math.pi)
         sun_dir = None if sample is None else lambda axis, ha: in_cone(axis, ha, sample)  # noqa: E731
         return b.lighting.inscattered(p, wi, active, cone_T, ambient=ambient, sun_T=sun_T, rotation=rotation,
-                                      subset=subset, sun_dir=sun_dir)
+                                      subset=subset, sun_dir=sun_dir,
+                                      by_radiance=self.options.ambient_selection == "radiance")
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's
@@ -316,16 +328,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return render_stratified(self, scene, s, seed, spp, develop, evaluate)
         return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
 
-    def subset_first(self, sampler, active, q: int, strata=None, dim: int = 1):
-        """The first cone of a subset of stride ``q`` (uniform in [0, q), drawn from the sampler: a dimension
-        of its own, which ``multijitter`` stratifies, and :class:`~.render_loop.PixelStrata` ``strata``
-        under ``independent``), or None (q = 1) to trace every cone."""
+    def subset_uniform(self, sampler, active, q: int, strata=None, dim: int = 1):
+        """The uniform sample in [0, 1) that draws a subset of 1/q of the cones (a dimension of the sampler's
+        own, which ``multijitter`` stratifies, and :class:`~.render_loop.PixelStrata` ``strata`` under
+        ``independent``), or None (q = 1) to trace every cone."""
         if q == 1:
             return None
         u = sampler.next_1d(active)
-        if strata is not None:
-            u = strata.uniform_1d(u, dim)
-        return dr.minimum(mi.UInt32(u * opaque(q)), dr.opaque(mi.UInt32, q - 1))
+        return u if strata is None else strata.uniform_1d(u, dim)
 
     @staticmethod
     def sample_2d(sampler, active, strata=None, dim: int = 3):
@@ -359,13 +369,15 @@ class GaussianConeIntegrator(VolconeIntegrator):
             if strata is not None:
                 xi = strata.by_index(xi)
             u0 = self.sample_2d(sampler, active, strata, 3) if o.cone_sampling else None
-            first = self.subset_first(sampler, active, o.sphere_stride, strata, 1)
+            u_sub = self.subset_uniform(sampler, active, o.sphere_stride, strata, 1)
 
             def lit_at(p, wi, lit, k):
                 u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
                 # the points of one pixel sample take successive subsets of the sphere of cones
-                sub = None if first is None else ((first + k) % dr.opaque(mi.UInt32, o.sphere_stride),
-                                                  o.sphere_stride)
+                sub = None
+                if u_sub is not None:
+                    v = u_sub + mi.Float(k) * opaque(1.0 / o.sphere_stride)
+                    sub = (v - dr.floor(v), o.sphere_stride)
                 return self.inscattered(b, p, wi, lit, u, surf, sub)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
@@ -382,9 +394,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
             hit = si.is_valid()
             u_sky = self.sample_2d(sampler, hit, strata, 5)
             u_cone = self.sample_2d(sampler, hit, strata, 7) if o.cone_sampling else None
-            first = self.subset_first(sampler, hit, o.sky_stride, strata, 2)
+            u_sel = self.subset_uniform(sampler, hit, o.sky_stride, strata, 2)
             L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone,
-                                                           None if first is None else (first, o.sky_stride))
+                                                           None if u_sel is None else (u_sel, o.sky_stride),
+                                                           by_radiance=o.ambient_selection == "radiance")
         if b.lighting.env is not None and not o.hide_emitters:
             bg = b.lighting.env_radiance(ray.d, mi.Bool(True))
             L += dr.select(active, T, 1.0) * (bg if surf is None else dr.select(si.is_valid(), 0.0, bg))

@@ -21,6 +21,7 @@ class GaussianConeOptions:
     shadow_min_angle: float = 0.1
     sphere_cones: int = 8
     sphere_stride: int = 4
+    ambient_selection: str = "radiance"
     sphere_visibility: str = "sub_cone"
     sky_stride: int = 12
     sun_samples: int = 2
@@ -129,6 +130,7 @@ _READERS = {
     "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
     "sphere_cones": ("int", dict(lo=2, hi=64)),
     "sphere_stride": ("int", dict(lo=1, hi=64)),
+    "ambient_selection": ("choice", dict(allowed=("radiance", "weight"))),
     "sphere_visibility": ("choice", dict(allowed=("cone", "sub_cone"))),
     "sky_stride": ("int", dict(lo=1, hi=64)),
     "sun_samples": ("int", dict(lo=1, hi=16)),

@@ -30,6 +30,34 @@ from .scene_lighting import (AmbientLobes, MediumGrid, PointLight, Sun, Unsuppor
                              scene_lights)
 
 
+#: the share of an ambient cone's selection probability (sphere cones, a surface's sky cones) that goes by the
+#: lobe's weights alone, whatever the sky
+SELECTION_FLOOR = 0.1
+
+
+def systematic_pick(p_k: list, t):
+    """The index k (UInt32) with P_k <= t < P_(k+1), P_k = p_0 + ... + p_(k-1), and its p_k (per lane; t in
+    [0, 1)): for t = (u + j) / m, j = 0 .. m - 1, systematic sampling of m items with probabilities p_k."""
+    k, pk, cdf = mi.UInt32(0), p_k[0], mi.Float(0.0)
+    for i in range(1, len(p_k)):
+        cdf = cdf + p_k[i - 1]
+        past = t >= cdf
+        k, pk = dr.select(past, i, k), dr.select(past, p_k[i], pk)
+    return k, pk
+
+
+def mix_with_floor(a: list, base: list) -> list:
+    """Probabilities in proportion to ``a`` (>= 0, per lane), mixed with ``base`` (probabilities) by
+    :data:`SELECTION_FLOOR`; ``base`` alone where every ``a`` is 0."""
+    A = a[0]
+    for x in a[1:]:
+        A = A + x
+    lit = A > 0
+    scale = dr.select(lit, (1 - SELECTION_FLOOR) / A, 0.0)
+    floor = dr.select(lit, SELECTION_FLOOR, 1.0)
+    return [x * scale + floor * b for x, b in zip(a, base)]
+
+
 def env_radiance(env, d, active):
     """Radiance of the environment emitter arriving from direction d (travelling along -d)."""
     si = dr.zeros(mi.SurfaceInteraction3f)
@@ -125,21 +153,27 @@ class Lighting:
         f = self.filtered.get(kind)
         return self.env_radiance(d, active) if f is None else f.eval(d, active)
 
-    def ambient(self, p, wi, active, cone_T, rotation=None, subset=None):
+    def ambient(self, p, wi, active, cone_T, rotation=None, subset=None, by_radiance=True):
         """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones.
 
         ``rotation`` (radians, Float): turn the sphere of cones about wi by this angle, so that a random angle
-        per pixel sample averages its fixed directions out. ``subset`` (first (UInt32), stride q (int)): trace
-        only the sphere cones first, first + q, ..., each weighted q: with ``first`` uniform in [0, q) an
-        unbiased estimate of the whole sphere at 1/q of its cost."""
+        per pixel sample averages its fixed directions out. ``subset`` (u (Float, uniform in [0, 1)), q (int)):
+        trace ceil(n / q) of the n sphere cones, drawn from u with the probabilities of
+        :meth:`sphere_selection` (``by_radiance``): an unbiased estimate of the whole sphere at 1/q of its
+        cost."""
         S = mi.Color3f(0.0)
         lob = self.lobes
         L_ao = opaque(self.L_ao)
         if lob.cone_weight > 0:
-            T = 1.0
-            if self.traces_ao:
-                T = cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao, active)
-            S += opaque(lob.cone_weight) * self.cone_radiance("ao", wi, active) * T
+            w = opaque(lob.cone_weight)
+            if not self.traces_ao:
+                S += w * self.cone_radiance("ao", wi, active)
+            elif "ao_sub" in self.filtered:  # the sky along each sub-cone's direction, with its transmittance
+                S += w * cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao, active,
+                                radiance=lambda dd: self.cone_radiance("ao_sub", dd, active))
+            else:
+                S += w * self.cone_radiance("ao", wi, active) * cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao,
+                                                                       active)
         if not lob.sphere_weights:
             return S
         frame = mi.Frame3f(wi)
@@ -151,41 +185,70 @@ class Lighting:
                 d = frame.to_world(mi.Vector3f(*lob.sphere_dirs[k]))
                 S += opaque(w) * self.cone_radiance("sphere", d, active)
             return S
-        n = dr.opaque(mi.UInt32, len(lob.sphere_weights))
-        first, stride = (mi.UInt32(0), 1) if subset is None else subset
-        q, wq = dr.opaque(mi.UInt32, stride), opaque(stride)
-
-        def cond(k, S):
-            return active & (k < n)
-
         per_sub_cone = "sphere_sub" in self.filtered
 
-        def body(k, S):
-            d = frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
-            w = dr.gather(mi.Float, self.sph_w, k) * wq
+        def traced(d, w):  # w x the cone's radiance x transmittance along d
             if per_sub_cone:  # the sky's radiance along each sub-cone's direction, with its transmittance
-                LT = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active,
-                            radiance=lambda dd: self.cone_radiance("sphere_sub", dd, active))
-                return k + q, S + w * LT
+                return w * cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active,
+                                  radiance=lambda dd: self.cone_radiance("sphere_sub", dd, active))
             T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active)
-            return k + q, S + w * self.cone_radiance("sphere", d, active) * T
+            return w * self.cone_radiance("sphere", d, active) * T
 
-        _, S = dr.while_loop((mi.UInt32(first), S), cond, body, labels=("k", "S"), label="sphere_cones")
+        def direction(k):
+            return frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
+
+        n_cones = len(lob.sphere_weights)
+        if subset is None:  # every cone
+            def body(k, S):
+                return k + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k))
+            _, S = dr.while_loop((mi.UInt32(0), S), lambda k, S: active & (k < n_cones), body,
+                                 labels=("k", "S"), label="sphere_cones")
+            return S
+        u, q = subset
+        m = -(-n_cones // q)  # cones traced per point
+        # m cones drawn by systematic sampling with probabilities p_k, each weighted 1 / (m p_k): unbiased; with
+        # p_k in proportion to w_k x the sky's mean over the cone, the estimate varies only with the
+        # transmittances where the sky differs from cone to cone (under a constant sky p_k = w_k / sum w, for an
+        # isotropic lobe about 1 / n: about every q-th cone). The cones run from the eye's side to the far
+        # side, so that two drawn are one of each half (3 mix them 2 + 1: more noise at more cost, README)
+        p_k = self.sphere_selection(frame, active, by_radiance)
+
+        def body_sel(j, S):
+            k, pk = systematic_pick(p_k, (u + mi.Float(j)) * (1.0 / m))
+            return j + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k) / (m * pk))
+
+        _, S = dr.while_loop((mi.UInt32(0), S), lambda j, S: active & (j < m), body_sel,
+                             labels=("j", "S"), label="sphere_cones")
         return S
 
+    def sphere_selection(self, frame, active, by_radiance=True) -> list:
+        """Per cone of the sphere (in ``frame``), its probability of being traced (Float per lane): w_k / sum
+        w, or with ``by_radiance`` w_k x the luminance of the sky's mean radiance over the cone, normalized,
+        mixed with w_k alone (:data:`SELECTION_FLOOR`: no cone goes unsampled where the sky's mean over it
+        is dark and a sub-cone's direction is not). A constant sky leaves w_k alone."""
+        lob = self.lobes
+        n, W = len(lob.sphere_weights), sum(lob.sphere_weights)
+        base = [mi.Float(opaque(w / W if W > 0 else 1.0 / n)) for w in lob.sphere_weights]
+        if not by_radiance or "sphere" not in self.filtered:
+            return base
+        a = [opaque(w) * mi.luminance(self.cone_radiance("sphere", frame.to_world(mi.Vector3f(*d)), active))
+             for w, d in zip(lob.sphere_weights, lob.sphere_dirs)]
+        return mix_with_floor(a, base)
+
     def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None, subset=None,
-                    sun_dir=None):
+                    sun_dir=None, by_radiance=True):
         """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
-        ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``, ``subset``: see
-        :meth:`ambient`. ``sun_dir(axis, half_angle_deg)``: a direction drawn in a sun's disk, at which its
-        phase function is evaluated (None: the axis). A phase function that changes within the disk (the
-        edge of a cone_phase lobe, a sharp hg) is then averaged over the sun as volpath sees it: at the axis
-        alone, a sun of 3 degrees at the edge of a 15 degree lobe lit the pixels there 0.25x (scratch)."""
+        ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``, ``subset``,
+        ``by_radiance``: see :meth:`ambient`. ``sun_dir(axis, half_angle_deg)``: a direction drawn in a
+        sun's disk, at which its phase function is evaluated (None: the axis). A phase function that changes
+        within the disk (the edge of a cone_phase lobe, a sharp hg) is then averaged over the sun as volpath
+        sees it: at the axis alone, a sun of 3 degrees at the edge of a 15 degree lobe lit the pixels there
+        0.25x (scratch)."""
         S = mi.Color3f(0.0)
         if self.env is not None:
-            S += self.ambient(p, wi, active, cone_T, rotation, subset) if ambient is None else ambient
+            S += self.ambient(p, wi, active, cone_T, rotation, subset, by_radiance) if ambient is None else ambient
         L_sh = opaque(self.L_sh)
         for j, light in enumerate(self.lights):
             d, dist, Li = self.toward_light(light, p, active)
@@ -207,5 +270,6 @@ class Lighting:
         return S
 
 
-__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "Sun", "PointLight",
+__all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "systematic_pick",
+           "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
            "AmbientLobes", "UnsupportedSceneError"]

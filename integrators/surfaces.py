@@ -52,6 +52,7 @@ from .cone_kernels import DeviceTables, _frac, cell_directions, cone_transmittan
 from .env_filter import needs_prefilter
 from .gaussian_setup import add_table, table_options
 from .keys import content_key, plugin_key
+from .lighting import mix_with_floor, systematic_pick
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
 
@@ -203,13 +204,14 @@ class SurfaceLighting:
 
     # ------------------------------------------------------------ shading
 
-    def radiance(self, si, active, u, sample=None, subset=None):
+    def radiance(self, si, active, u, sample=None, subset=None, by_radiance=True):
         """Radiance leaving the surface point ``si`` toward the camera (``si.wi``): direct lighting by each
         sun and by the environment, through the medium (cones) and the other surfaces (ray tests).
 
         ``u``: a 2D uniform sample per lane (turns and jitters the sky cones); ``sample``: the cones' own 2D
-        sample (``cone_sampling``) or None; ``subset`` (first (UInt32), stride q): trace only the sky cones
-        first, first + q, ..., each weighted q (unbiased for ``first`` uniform in [0, q))."""
+        sample (``cone_sampling``) or None; ``subset`` (u (Float, uniform in [0, 1)), q (int)): trace
+        ceil(n / q) of the n sky cones, drawn from u with the probabilities of :meth:`sky_selection`
+        (``by_radiance``), each weighted by its inverse probability (unbiased)."""
         active = mi.Bool(active) & si.is_valid()
         lt = self.lighting
         bsdf, ctx = si.bsdf(), mi.BSDFContext()
@@ -241,14 +243,9 @@ class SurfaceLighting:
             return L
         n = dr.select(si.wi.z < 0, -si.sh_frame.n, si.sh_frame.n)  # the side the camera sees
         frame = mi.Frame3f(n)
-        n_cones = dr.opaque(mi.UInt32, self.n_sky)
-        first, stride = (mi.UInt32(0), 1) if subset is None else subset
-        q, w = dr.opaque(mi.UInt32, stride), opaque(stride * math.pi / self.n_sky)
+        cell = opaque(math.pi / self.n_sky)  # each cone's cosine-weighted measure
 
-        def cond(k, L):
-            return active & (k < n_cones)
-
-        def body(k, L):
+        def lit_by(k, w):  # w x the sky cone k's radiance toward the camera
             d_loc = sky_direction(k, self.n_sky, u)
             d = frame.to_world(d_loc)
             f = bsdf.eval(ctx, si, si.to_local(d), active)
@@ -257,10 +254,37 @@ class SurfaceLighting:
             # the axis is a random direction of its cell: its near field needs no direction drawn in the cone
             T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None)
             f_over_cos = f / dr.maximum(d_loc.z, 1e-6)  # the cell's pi / n is cosine-weighted already
-            return k + q, L + dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
+            return dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
 
-        _, L = dr.while_loop((mi.UInt32(first), L), cond, body, labels=("k", "L"), label="sky_cones")
+        if subset is None:  # every cone
+            _, L = dr.while_loop((mi.UInt32(0), L), lambda k, L: active & (k < self.n_sky),
+                                 lambda k, L: (k + 1, L + lit_by(k, cell)), labels=("k", "L"), label="sky_cones")
+            return L
+        u_sel, q = subset
+        m = -(-self.n_sky // q)
+        # m cones by systematic sampling, in proportion to the sky's mean over each (as the sphere of cones'
+        # subsets, lighting.Lighting.ambient), each weighted 1 / (m p_k)
+        p_k = self.sky_selection(frame, u, active, by_radiance)
+
+        def body(j, L):
+            k, pk = systematic_pick(p_k, (u_sel + mi.Float(j)) * (1.0 / m))
+            return j + 1, L + lit_by(k, cell / (m * pk))
+
+        _, L = dr.while_loop((mi.UInt32(0), L), lambda j, L: active & (j < m), body, labels=("j", "L"),
+                             label="sky_cones")
         return L
+
+    def sky_selection(self, frame, u, active, by_radiance=True) -> list:
+        """Per sky cone (in ``frame``, jittered by ``u``), its probability of being traced: 1 / n, or with
+        ``by_radiance`` in proportion to the luminance of the sky's mean over it, mixed with 1 / n
+        (:data:`~.lighting.SELECTION_FLOOR`)."""
+        lt, n = self.lighting, self.n_sky
+        base = [mi.Float(opaque(1.0 / n)) for _ in range(n)]
+        if not by_radiance or "surface_sky" not in lt.filtered:
+            return base
+        a = [mi.luminance(lt.cone_radiance("surface_sky", frame.to_world(sky_direction(k, n, u)), active))
+             for k in range(n)]
+        return mix_with_floor(a, base)
 
 
 def _reach_max(surf_scene, lighting) -> float:

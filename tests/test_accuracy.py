@@ -65,12 +65,14 @@ THRESHOLDS = {
     ("vis_male_moderate", "accurate"): 0.1473,
     ("engine_moderate", "sampled"): 0.0119, ("engine_moderate", "paper"): 0.7849,
     ("engine_moderate", "improved"): 0.1179,
-    ("bonsai_moderate", "sampled"): 0.0206, ("bonsai_moderate", "paper"): 0.4386,
+    ("bonsai_moderate", "sampled"): 0.0204, ("bonsai_moderate", "paper"): 0.4386,
     ("bonsai_moderate", "accurate"): 0.2387,
     # session 14, against a reference with 1 % noise on the object (0.25 % here): the sampled default 0.0398
     # (on the object 0.021, mean -1.0 %; 0.124 and -5.9 % with the sky's sun lit through the sphere cones,
-    # env_suns false), then 0.0284 with the sky read along each sub-cone's direction (sphere_radiance)
-    ("bonsai_sky", "sampled"): 0.0296, ("bonsai_sky", "paper"): 0.4760, ("bonsai_sky", "improved"): 0.0794,
+    # env_suns false), then 0.0284 with the sky read along each sub-cone's direction (sphere_radiance);
+    # session 15: 0.0244 with the sphere cones drawn by the sky's radiance (ambient_selection) and the AO
+    # cone's sub-cones reading the sky too (bonsai_moderate 0.0191, its cones drawn by the lobe's weights)
+    ("bonsai_sky", "sampled"): 0.0255, ("bonsai_sky", "paper"): 0.4760, ("bonsai_sky", "improved"): 0.0794,
 }
 #: how far below the error the reference's noise (on the whole image, as the error) must be: 3x for every case
 #: (session 9: the references of the moderate configs and of bonsai were rendered on to 0.7-1.5 % noise on the

@@ -214,6 +214,41 @@ def test_one_sky_cone_per_sample_is_unbiased():
     assert abs(one / every - 1) < 0.01, (one, every)
 
 
+def _lobed_sky(W=128, H=64):
+    """A lat-long sky (Mitsuba's envmap frame, turned z-up) with a broad bright lobe about 35 degrees wide,
+    80x its dim rest: no compact sun (env_suns leaves it in the sky)."""
+    import mitsuba as mi
+
+    theta = (np.arange(H) + 0.5) / H * math.pi
+    phi = (np.arange(W) + 0.5) / W * 2 * math.pi - math.pi
+    th, ph = np.meshgrid(theta, phi, indexing="ij")
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
+    c = np.clip(d @ np.array([0.6, 0.0, 0.8]), 0.0, 1.0) ** 4
+    img = (0.05 + 4.0 * c)[..., None] * np.array([0.9, 0.95, 1.0])
+    return {"type": "envmap", "bitmap": mi.Bitmap(img.astype(np.float32)),
+            "to_world": _T()().rotate([1, 0, 0], -90)}
+
+
+@pytest.mark.slow
+def test_sky_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
+    """Under a sky image with a broad bright lobe, one of the 12 sky cones per surface point chosen by the
+    sky's radiance (the default) gives the floor of all 12 (within 1 % over 4 seeds) with less pixel noise
+    than one chosen uniformly (measured 0.12x the variance)."""
+    scene = floor_scene(lights=(), res=16, extra={"sky": _lobed_sky()})
+    floor = ~box_pixels(scene, 0.3)
+
+    def runs(**kw):
+        return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)[..., 0]
+                         for s in range(4)])
+
+    every, sky, uniform = runs(sky_stride=1, sphere_stride=1), runs(sphere_stride=1), \
+        runs(sphere_stride=1, ambient_selection="weight")
+    assert abs(sky[:, floor].mean() / every[:, floor].mean() - 1) < 0.01
+    ratio = sky.var(0, ddof=1)[floor].mean() / uniform.var(0, ddof=1)[floor].mean()
+    print(f"floor's pixel variance, sky cones chosen by the sky / uniformly: {ratio:.3f}")
+    assert ratio < 0.4
+
+
 def test_two_sun_directions_per_surface_point_are_unbiased_and_less_noisy():
     """sun_samples 2 (the default: two directions in the sun's disk per surface point, a lattice shift of
     one sample) and 1 give the same floor in the core's soft shadow, within 1 % over 4 seeds, and 2 has

@@ -1,0 +1,78 @@
+"""integrators/lighting.py: the systematic choice of sphere cones and its probabilities, and the image it
+gives under a sky image (unbiased against every cone, less noisy than choosing by the lobe's weights)."""
+import numpy as np
+import pytest
+
+from helpers import config_scene, render_with
+
+
+def test_systematic_pick_draws_each_item_with_its_probability():
+    """Over t uniform in [0, 1), item k comes out for a fraction p_k of t, returned with its own p_k; the
+    probabilities differ per lane."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.lighting import systematic_pick
+
+    n_t = 4000
+    t = (np.arange(n_t) + 0.5) / n_t
+    lanes = np.array([[0.5, 0.25, 0.125, 0.125], [0.1, 0.0, 0.6, 0.3]])
+    for p in lanes:
+        k, pk = systematic_pick([mi.Float(np.full(n_t, x, np.float32)) for x in p], mi.Float(t))
+        dr.eval(k, pk)
+        k, pk = np.array(k), np.array(pk)
+        np.testing.assert_allclose(np.bincount(k, minlength=len(p)) / n_t, p, atol=1e-3)
+        np.testing.assert_allclose(pk, p[k], rtol=1e-6)
+        assert np.all(k < len(p))
+
+
+def _selection(scene):
+    import mitsuba as mi
+
+    from volcone.integrators.gaussian_setup import prepare
+
+    integ = mi.load_dict({"type": "gaussian_cone"})
+    mi.render(scene, integrator=integ, spp=1)
+    lt = prepare(integ, scene).lighting
+    frame = mi.Frame3f(mi.Vector3f(np.float32([0.0, 0.6, -0.8]), np.float32([0.0, 0.0, 0.6]),
+                                   np.float32([1.0, 0.8, 0.0])))
+    return lt, [np.array(p) for p in lt.sphere_selection(frame, mi.Bool(True))]
+
+
+def test_sphere_selection_sums_to_one_and_follows_the_sky():
+    """Under a constant sky the probabilities are the lobe's weights (the isotropic lobe's Fibonacci cells
+    hold 0.12-0.13 of it each); under the clear sky image of
+    configs/bonsai_sky.toml they sum to 1, differ from cone to cone and none is below the floor."""
+    from volcone.integrators.lighting import SELECTION_FLOOR
+
+    lt, p = _selection(config_scene("bonsai_moderate", res=4, volume={"downsample": 8}))
+    w = np.asarray(lt.lobes.sphere_weights) / sum(lt.lobes.sphere_weights)
+    np.testing.assert_allclose(np.stack([np.broadcast_to(x, 3) for x in p]), np.repeat(w[:, None], 3, 1),
+                               rtol=1e-6)
+    lt, p = _selection(config_scene("bonsai_sky", res=4, volume={"downsample": 8}))
+    p = np.stack(p)
+    np.testing.assert_allclose(p.sum(0), 1.0, rtol=1e-5)
+    assert np.all(p >= SELECTION_FLOOR * w[:, None] * (1 - 1e-5))
+    assert np.all(p.max(0) > 1.5 * p.min(0))
+
+
+@pytest.mark.slow
+def test_sphere_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
+    """bonsai_sky (a sky image with its sun taken out), downsampled: two of the eight sphere cones per
+    shading point chosen by the sky's radiance give the image of all eight (means within 0.5 %, at most 2 %
+    of the pixels 4 standard deviations apart), with less pixel noise than two chosen by the lobe's
+    weights alone (measured 0.84x the pixel variance here; at 128x128, 16 spp, the error 0.0347 -> 0.0317)."""
+    scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8})
+
+    def runs(**kw):
+        return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)
+                         for s in range(4)])
+
+    every, sky, weight = runs(sphere_stride=1), runs(), runs(ambient_selection="weight")
+    assert abs(sky.mean() / every.mean() - 1) < 0.005, (sky.mean(), every.mean())
+    a, b = every.mean(0), sky.mean(0)
+    sd = np.sqrt((every.var(0, ddof=1) + sky.var(0, ddof=1)) / len(every)) + 1e-6 * a.max()
+    assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
+    ratio = sky.var(0, ddof=1).mean() / weight.var(0, ddof=1).mean()
+    print(f"pixel variance, chosen by the sky / by the weights: {ratio:.3f}")
+    assert ratio < 0.92
