@@ -109,7 +109,10 @@ PRESETS = {
     #     steps of up to 0.1 optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
     #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
     #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
-    #     0.81-0.95x the time at the same error.
+    #     0.81-0.95x the time at the same error; (8) under a sky image, the subsets of (5) drawn in proportion
+    #     to the sky's mean radiance over each cone (ambient_selection) and the AO cone's sub-cones reading the
+    #     sky along their directions, as the sphere cones' do (sphere_radiance): bonsai_sky 0.0347 -> 0.0310 at
+    #     16 spp and 0.0145 -> 0.0124 at 256 at the same time.
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
