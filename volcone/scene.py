@@ -20,6 +20,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .config import Config, ConfigError
+from .vectors import unit
 
 # ---------------------------------------------------------------- grids
 
@@ -116,18 +117,13 @@ def medium_grids(cfg: Config):
 # ---------------------------------------------------------------- geometry
 
 
-def _normalize(v):
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
-
-
 def camera_pose(cfg: Config, world_size) -> tuple[list, list, list]:
     """(origin, target, up) in world units from the config's azimuth/elevation/distance about the box."""
     c = cfg.camera
     radius = 0.5 * float(np.linalg.norm(world_size))
-    up = _normalize(c["up"])
+    up = unit(c["up"], "[camera] up")
     helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = _normalize(helper - up * np.dot(helper, up))
+    u = unit(helper - up * np.dot(helper, up))
     v = np.cross(up, u)
     az, el = math.radians(c["azimuth"]), math.radians(c["elevation"])
     d = math.cos(el) * (math.cos(az) * u + math.sin(az) * v) + math.sin(el) * up
@@ -151,15 +147,26 @@ def _phase_dict(li: dict) -> dict:
 SKY_RES = (1024, 512)
 
 
+@functools.lru_cache(maxsize=4)
+def _clear_sky_image(up: tuple, to_sun: tuple, radiance: float, sun_half_angle: float, sun_irradiance: float):
+    """:func:`.sky.clear_sky` at SKY_RES, kept (read-only) for the next scene of the same config (0.2 s each)."""
+    from .sky import clear_sky
+
+    img = clear_sky(np.array(up), np.array(to_sun), *SKY_RES, sky_radiance=radiance,
+                    sun_half_angle_deg=sun_half_angle, sun_irradiance=sun_irradiance)
+    img.flags.writeable = False
+    return img
+
+
 def _clear_sky_dict(li: dict, up) -> dict:
     """A config's ``sky = "clear"``: an ``envmap`` of :func:`.sky.clear_sky` (its up the camera's), the sun in it."""
     import mitsuba as mi
 
-    from .sky import clear_sky, sky_to_world
+    from .sky import sky_to_world
 
-    to_sun = -_normalize(li["sun_direction"])
-    img = clear_sky(up, to_sun, *SKY_RES, sky_radiance=li["ambient"], sun_half_angle_deg=li["sun_half_angle"],
-                    sun_irradiance=li["sun_irradiance"])
+    to_sun = -unit(li["sun_direction"], "[lighting] sun_direction")
+    img = np.array(_clear_sky_image(tuple(float(x) for x in up), tuple(float(x) for x in to_sun),
+                                    float(li["ambient"]), float(li["sun_half_angle"]), float(li["sun_irradiance"])))
     m = np.eye(4)
     m[:3, :3] = sky_to_world(up)
     return {"type": "envmap", "bitmap": mi.Bitmap(img), "to_world": mi.ScalarTransform4d(m.tolist())}
@@ -183,7 +190,8 @@ def _emitter_dicts(li: dict, radius: float, up=(0.0, 0.0, 1.0)) -> dict:
         em["sun"] = {"type": "point", "to_world": mi.ScalarTransform4d().translate(pos.tolist()),
                      "intensity": {"type": "rgb", "value": [intensity] * 3}}
     else:
-        em["sun"] = {"type": "cone_light", "direction": _normalize(li["sun_direction"]).tolist(),
+        direction = unit(li["sun_direction"], "[lighting] sun_direction")
+        em["sun"] = {"type": "cone_light", "direction": direction.tolist(),
                      "half_angle": li["sun_half_angle"],
                      "irradiance": {"type": "rgb", "value": [li["sun_irradiance"]] * 3}}
     return em
@@ -197,7 +205,7 @@ def surface_dicts(cfg: Config, world_size, up) -> dict:
     su, out = cfg.surfaces, {}
     size = max(float(x) for x in world_size)
     if su["floor"]:
-        n = _normalize(up)
+        n = unit(up, "[camera] up")
         below = 0.5 * float(np.dot(np.abs(n), world_size)) + su["floor_gap"] * size
         T = mi.ScalarTransform4d
         # the rectangle's +z normal onto up, its centre `below` under the box's centre

@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from .vectors import unit
+
 __all__ = ["clear_sky", "sky_to_world", "texel_directions", "CIE_CLEAR"]
 
 #: the CIE standard clear sky's (a, b, c, d, e)
@@ -27,19 +29,11 @@ _SUN_RGB = np.array([1.0, 0.96, 0.90])
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, float)
-    n = np.linalg.norm(v)
-    if not (np.all(np.isfinite(v)) and n > 0):
-        raise ValueError(f"sky: direction must be a non-zero finite 3-vector, got {v!r}")
-    return v / n
-
-
 def sky_to_world(up) -> np.ndarray:
     """The 3x3 rotation whose columns are world images of the map's local x, y (= ``up``), z."""
-    y = _unit(up)
+    y = unit(up, "sky: up")
     helper = np.array([1.0, 0.0, 0.0]) if abs(y[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = _unit(np.cross(y, np.cross(helper, y)))
+    x = unit(np.cross(y, np.cross(helper, y)))
     return np.stack([x, y, np.cross(x, y)], 1)
 
 
@@ -73,7 +67,7 @@ def clear_sky(up, to_sun, width: int = 1024, height: int = 512, sky_radiance: fl
             raise ValueError(f"sky: {name} must be an integer >= {lo}, got {v!r}")
     if not 0 < sun_half_angle_deg < 30:
         raise ValueError(f"sky: sun_half_angle_deg must be in (0, 30), got {sun_half_angle_deg!r}")
-    up, sun = _unit(up), _unit(to_sun)
+    up, sun = unit(up, "sky: up"), unit(to_sun, "sky: direction to the sun")
     rot = sky_to_world(up)
     d, om = texel_directions(width, height, rot)
     cz = d @ up
