@@ -193,13 +193,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
          1/q of their cost); 1 traces them all. (Default: 4; ``paper`` and ``improved``: 1)
      * - ambient_selection
        - |string|
-       - How the subsets of ``sphere_stride`` and ``sky_stride`` are drawn, by systematic sampling of the
-         cones with probabilities in proportion to: ``radiance``, the lobe's weight over each cone (for a
+       - How the subsets of ``sphere_stride`` and ``sky_stride`` are drawn, one cone of each q consecutive
+         ones (the sphere's run from the eye's side to the far side, a surface's from its normal out), with
+         probabilities in proportion to: ``radiance``, the lobe's weight over each cone (for a
          surface's sky cones, their equal cosine-weighted cells) times the environment's mean luminance
          there (9/10 of it; the rest by the weight alone); ``weight``, the weight alone (for an isotropic
-         lobe every q-th cone). Under a constant sky the two are the same. Under a sky image the subsets'
-         noise then comes from the transmittances alone: bonsai_sky 0.0347 -> 0.0317 at 16 spp (128x128,
-         the same time). (Default: ``radiance``)
+         lobe, whose 8 cells hold 0.12-0.13 of it each, about every q-th cone). Under a constant sky the
+         two are the same. Under a sky image the subsets' noise then comes from the transmittances alone:
+         bonsai_sky 0.0343 -> 0.0304 at 16 spp (128x128, the same time). (Default: ``radiance``)
      * - sky_stride
        - |int|
        - The same for the 12 sky cones of a surface point: 1/q of them, drawn per pixel sample by

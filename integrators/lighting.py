@@ -37,13 +37,29 @@ SELECTION_FLOOR = 0.1
 
 def systematic_pick(p_k: list, t):
     """The index k (UInt32) with P_k <= t < P_(k+1), P_k = p_0 + ... + p_(k-1), and its p_k (per lane; t in
-    [0, 1)): for t = (u + j) / m, j = 0 .. m - 1, systematic sampling of m items with probabilities p_k."""
+    [0, 1)): for t uniform, item k drawn with probability p_k (the inverse of the cumulative sum)."""
     k, pk, cdf = mi.UInt32(0), p_k[0], mi.Float(0.0)
     for i in range(1, len(p_k)):
         cdf = cdf + p_k[i - 1]
         past = t >= cdf
         k, pk = dr.select(past, i, k), dr.select(past, p_k[i], pk)
     return k, pk
+
+
+def pick_in_strata(p_k: list, q: int, u) -> list:
+    """One item per stratum of ``q`` consecutive items (the last may hold fewer), drawn from u (uniform in
+    [0, 1), per lane) in proportion to ``p_k`` within it (:func:`systematic_pick`): [(index (UInt32), its
+    probability within its stratum)]."""
+    out = []
+    for g0 in range(0, len(p_k), q):
+        g = p_k[g0:g0 + q]
+        total = g[0]
+        for x in g[1:]:
+            total = total + x
+        ok = total > 0  # a stratum of cones that all weigh 0: any of them, each adding 0
+        k, pk = systematic_pick([dr.select(ok, x / total, 1.0 / len(g)) for x in g], u)
+        out.append((k + g0, pk))
+    return out
 
 
 def mix_with_floor(a: list, base: list) -> list:
@@ -158,9 +174,9 @@ class Lighting:
 
         ``rotation`` (radians, Float): turn the sphere of cones about wi by this angle, so that a random angle
         per pixel sample averages its fixed directions out. ``subset`` (u (Float, uniform in [0, 1)), q (int)):
-        trace ceil(n / q) of the n sphere cones, drawn from u with the probabilities of
-        :meth:`sphere_selection` (``by_radiance``): an unbiased estimate of the whole sphere at 1/q of its
-        cost."""
+        trace one of each q consecutive sphere cones, drawn from u in proportion to the probabilities of
+        :meth:`sphere_selection` (``by_radiance``) within them (:func:`pick_in_strata`): an unbiased estimate
+        of the whole sphere at 1/q of its cost."""
         S = mi.Color3f(0.0)
         lob = self.lobes
         L_ao = opaque(self.L_ao)
@@ -205,17 +221,22 @@ class Lighting:
                                  labels=("k", "S"), label="sphere_cones")
             return S
         u, q = subset
-        m = -(-n_cones // q)  # cones traced per point
-        # m cones drawn by systematic sampling with probabilities p_k, each weighted 1 / (m p_k): unbiased; with
-        # p_k in proportion to w_k x the sky's mean over the cone, the estimate varies only with the
-        # transmittances where the sky differs from cone to cone (under a constant sky p_k = w_k / sum w, for an
-        # isotropic lobe about 1 / n: about every q-th cone). The cones run from the eye's side to the far
-        # side, so that two drawn are one of each half (3 mix them 2 + 1: more noise at more cost, README)
-        p_k = self.sphere_selection(frame, active, by_radiance)
+        # one cone drawn per stratum of q consecutive cones, in proportion to p_k within it, weighted by its
+        # inverse probability there: unbiased. The cones run from the eye's side to the far side, so that with
+        # 8 cones and q 4 one is drawn toward the eye, where the path is clear, and one away from it, through
+        # the object (drawn from all 8 at once by w_k, two would often both be far-side cones of an hg lobe:
+        # its blob test's pixel noise 0.034 -> 0.026, bonsai_sky 0.0310 -> 0.0304, scratch). With p_k in
+        # proportion to w_k x the sky's mean over the cone, the estimate varies only with the transmittances
+        # where the sky differs from cone to cone; for an isotropic lobe under a constant sky about every q-th
+        # cone (its cells hold 0.12-0.13 of the lobe each)
+        picks = pick_in_strata(self.sphere_selection(frame, active, by_radiance), q, u)
+        m = len(picks)
 
         def body_sel(j, S):
-            k, pk = systematic_pick(p_k, (u + mi.Float(j)) * (1.0 / m))
-            return j + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k) / (m * pk))
+            k, pk = picks[0]
+            for i in range(1, m):
+                k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
+            return j + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k) / pk)
 
         _, S = dr.while_loop((mi.UInt32(0), S), lambda j, S: active & (j < m), body_sel,
                              labels=("j", "S"), label="sphere_cones")
@@ -271,5 +292,5 @@ class Lighting:
 
 
 __all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "systematic_pick",
-           "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
+           "pick_in_strata", "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
            "AmbientLobes", "UnsupportedSceneError"]

@@ -52,7 +52,7 @@ from .cone_kernels import DeviceTables, _frac, cell_directions, cone_transmittan
 from .env_filter import needs_prefilter
 from .gaussian_setup import add_table, table_options
 from .keys import content_key, plugin_key
-from .lighting import mix_with_floor, systematic_pick
+from .lighting import mix_with_floor, pick_in_strata
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
 
@@ -210,8 +210,9 @@ class SurfaceLighting:
 
         ``u``: a 2D uniform sample per lane (turns and jitters the sky cones); ``sample``: the cones' own 2D
         sample (``cone_sampling``) or None; ``subset`` (u (Float, uniform in [0, 1)), q (int)): trace
-        ceil(n / q) of the n sky cones, drawn from u with the probabilities of :meth:`sky_selection`
-        (``by_radiance``), each weighted by its inverse probability (unbiased)."""
+        one of each q consecutive sky cones, drawn from u in proportion to the probabilities of
+        :meth:`sky_selection` (``by_radiance``) within them, each weighted by its inverse probability there
+        (unbiased)."""
         active = mi.Bool(active) & si.is_valid()
         lt = self.lighting
         bsdf, ctx = si.bsdf(), mi.BSDFContext()
@@ -261,14 +262,17 @@ class SurfaceLighting:
                                  lambda k, L: (k + 1, L + lit_by(k, cell)), labels=("k", "L"), label="sky_cones")
             return L
         u_sel, q = subset
-        m = -(-self.n_sky // q)
-        # m cones by systematic sampling, in proportion to the sky's mean over each (as the sphere of cones'
-        # subsets, lighting.Lighting.ambient), each weighted 1 / (m p_k)
-        p_k = self.sky_selection(frame, u, active, by_radiance)
+        # one cone per stratum of q consecutive cones (annuli from the normal outward), in proportion to the
+        # sky's mean over each within it (as the sphere of cones' subsets, lighting.Lighting.ambient), each
+        # weighted by its inverse probability there
+        picks = pick_in_strata(self.sky_selection(frame, u, active, by_radiance), q, u_sel)
+        m = len(picks)
 
         def body(j, L):
-            k, pk = systematic_pick(p_k, (u_sel + mi.Float(j)) * (1.0 / m))
-            return j + 1, L + lit_by(k, cell / (m * pk))
+            k, pk = picks[0]
+            for i in range(1, m):
+                k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
+            return j + 1, L + lit_by(k, cell / pk)
 
         _, L = dr.while_loop((mi.UInt32(0), L), lambda j, L: active & (j < m), body, labels=("j", "L"),
                              label="sky_cones")

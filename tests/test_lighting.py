@@ -26,6 +26,30 @@ def test_systematic_pick_draws_each_item_with_its_probability():
         assert np.all(k < len(p))
 
 
+def test_pick_in_strata_draws_one_item_per_stratum_in_proportion_within_it():
+    """Strata of q consecutive items (the last shorter): over u uniform, stratum j's item k comes out for a
+    fraction p_k / sum of its stratum's p, returned with that probability; a stratum all of whose p are 0
+    draws uniformly."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.lighting import pick_in_strata
+
+    n_u = 3000
+    u = mi.Float((np.arange(n_u) + 0.5) / n_u)
+    p = np.array([0.3, 0.1, 0.2, 0.0, 0.0, 0.0, 0.25, 0.15])
+    picks = pick_in_strata([mi.Float(np.full(n_u, x, np.float32)) for x in p], 3, u)
+    assert len(picks) == 3
+    for g0, (k, pk) in zip((0, 3, 6), picks):
+        dr.eval(k, pk)
+        k, pk = np.array(k), np.array(pk)
+        g = p[g0:g0 + 3]
+        want = g / g.sum() if g.sum() > 0 else np.full(len(g), 1 / len(g))
+        assert np.all((k >= g0) & (k < g0 + len(g)))
+        np.testing.assert_allclose(np.bincount(k - g0, minlength=len(g)) / n_u, want, atol=1e-3)
+        np.testing.assert_allclose(pk, want[k - g0], rtol=1e-5)
+
+
 def _selection(scene):
     import mitsuba as mi
 
@@ -61,7 +85,7 @@ def test_sphere_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
     """bonsai_sky (a sky image with its sun taken out), downsampled: two of the eight sphere cones per
     shading point chosen by the sky's radiance give the image of all eight (means within 0.5 %, at most 2 %
     of the pixels 4 standard deviations apart), with less pixel noise than two chosen by the lobe's
-    weights alone (measured 0.84x the pixel variance here; at 128x128, 16 spp, the error 0.0347 -> 0.0317)."""
+    weights alone (measured 0.87x the pixel variance here; at 128x128, 16 spp, the error 0.0343 -> 0.0304)."""
     scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8})
 
     def runs(**kw):
