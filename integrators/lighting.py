@@ -62,6 +62,14 @@ def pick_in_strata(p_k: list, q: int, u) -> list:
     return out
 
 
+def stratum_choice(picks: list, j):
+    """The pick of stratum ``j`` (UInt32, a loop variable) among :func:`pick_in_strata`'s ``picks``."""
+    k, pk = picks[0]
+    for i in range(1, len(picks)):
+        k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
+    return k, pk
+
+
 def mix_with_floor(a: list, base: list) -> list:
     """Probabilities in proportion to ``a`` (>= 0, per lane), mixed with ``base`` (probabilities) by
     :data:`SELECTION_FLOOR`; ``base`` alone where every ``a`` is 0."""
@@ -233,9 +241,7 @@ class Lighting:
         m = len(picks)
 
         def body_sel(j, S):
-            k, pk = picks[0]
-            for i in range(1, m):
-                k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
+            k, pk = stratum_choice(picks, j)
             return j + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k) / pk)
 
         _, S = dr.while_loop((mi.UInt32(0), S), lambda j, S: active & (j < m), body_sel,
@@ -292,5 +298,5 @@ class Lighting:
 
 
 __all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "systematic_pick",
-           "pick_in_strata", "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
+           "pick_in_strata", "stratum_choice", "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
            "AmbientLobes", "UnsupportedSceneError"]

@@ -52,7 +52,7 @@ from .cone_kernels import DeviceTables, _frac, cell_directions, cone_transmittan
 from .env_filter import needs_prefilter
 from .gaussian_setup import add_table, table_options
 from .keys import content_key, plugin_key
-from .lighting import mix_with_floor, pick_in_strata
+from .lighting import mix_with_floor, pick_in_strata, stratum_choice
 from .medium import opaque
 from .scene_lighting import UnsupportedSceneError
 
@@ -269,9 +269,7 @@ class SurfaceLighting:
         m = len(picks)
 
         def body(j, L):
-            k, pk = picks[0]
-            for i in range(1, m):
-                k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
+            k, pk = stratum_choice(picks, j)
             return j + 1, L + lit_by(k, cell / pk)
 
         _, L = dr.while_loop((mi.UInt32(0), L), lambda j, L: active & (j < m), body, labels=("j", "L"),
