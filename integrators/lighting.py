@@ -254,8 +254,8 @@ class Lighting:
         mixed with w_k alone (:data:`SELECTION_FLOOR`: no cone goes unsampled where the sky's mean over it
         is dark and a sub-cone's direction is not). A constant sky leaves w_k alone."""
         lob = self.lobes
-        n, W = len(lob.sphere_weights), sum(lob.sphere_weights)
-        base = [mi.Float(opaque(w / W if W > 0 else 1.0 / n)) for w in lob.sphere_weights]
+        W = sum(lob.sphere_weights)  # > 0: scene_lighting.ambient_lobes makes no sphere of zero weights
+        base = [mi.Float(opaque(w / W)) for w in lob.sphere_weights]
         if not by_radiance or "sphere" not in self.filtered:
             return base
         a = [opaque(w) * mi.luminance(self.cone_radiance("sphere", frame.to_world(mi.Vector3f(*d)), active))

@@ -303,7 +303,9 @@ def ambient_lobes(medium, sphere_cones: int = 8, n_mc: int = 1 << 18, plugin: st
         cell = np.argmax(v @ dirs.T, axis=1)
         pv = np.interp(np.arccos(np.clip(v[:, 2], -1, 1)), theta, resid)
         w = np.bincount(cell, weights=pv, minlength=sphere_cones) * (4 * math.pi / n_mc)
-        w *= mass / max(w.sum(), 1e-30)
+        if not w.sum() > 0:  # a residue too thin for the Monte Carlo directions (a cone_phase lobe of 0.05
+            return lobes     # degrees): no sphere of cones, whose weights would all be 0
+        w *= mass / w.sum()
         # each cone along its cell's phase-weighted mean direction: where the cell's light comes from (for an
         # isotropic lobe the cell's centroid; for hg pulled toward the lobe's peak)
         mean = np.stack([np.bincount(cell, weights=pv * v[:, c], minlength=sphere_cones) for c in range(3)], 1)
