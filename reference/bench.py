@@ -19,7 +19,9 @@ Per config, all in one run on this machine (ratios are what counts; absolute tim
   time, in CPU time of the process (all threads: steadier than the wall clock on a shared machine; the wall
   times are recorded too). Per sampler, the best over the spp.
 
-Writes ``bench.json`` (resumable: finished configs are kept), ``bench.md`` and ``bench.png``.
+Writes ``bench.json`` (resumable: finished configs are kept), ``bench.md`` and ``bench.png``. With
+``--sweep SEED`` the scenes are those ``volcone sweep --seed SEED`` draws from the data sets no config uses
+(scenes the method was not tuned on), against references rendered here.
 """
 from __future__ import annotations
 
@@ -133,7 +135,9 @@ def _plan(spp_list, ablations, samplers=SAMPLERS, config_sampler="multijitter"):
 
 
 def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True,
-                 samplers=SAMPLERS):
+                 samplers=SAMPLERS, cfg=None):
+    """One config's rows (see the module docstring): ``name`` a config's name or TOML path, or with ``cfg``
+    (a :class:`~volcone.config.Config`, e.g. a scene `volcone sweep` draws) that config, under ``name``."""
     import mitsuba as mi
 
     from ..config import load_config
@@ -142,7 +146,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
     from .harness import default_estimator, reference_for
     from .metrics import relative_noise_corrected_rmse, relative_noise_corrected_rmse_on
 
-    cfg = load_config(name)
+    cfg = load_config(name) if cfg is None else cfg
     ref = reference_for(cfg, resolution=(res, res), max_spp=1 << 20, target_rel_noise=ref_noise,
                         noise_region="object", estimator=default_estimator(cfg), progress=progress)
     mask = object_mask(ref.mean)
@@ -262,6 +266,9 @@ def _best(out):
 
 def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, out=RESULTS, resume=True,
         progress=True, samplers=SAMPLERS):
+    """Bench ``configs`` (names or TOML paths, or :class:`~volcone.config.Config` objects, each under its
+    name) into ``out``."""
+    from ..config import Config
     from ..images import atomic_write
     from .results_file import ConfigRows
 
@@ -275,13 +282,15 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
     if samplers != SAMPLERS:  # the files of runs without extra samplers stay valid
         settings["samplers"] = list(samplers)
-    results = ConfigRows(out / "bench.json", settings, configs, resume)
-    for name in configs:
+    given = {(c.name if isinstance(c, Config) else c): (c if isinstance(c, Config) else None) for c in configs}
+    results = ConfigRows(out / "bench.json", settings, list(given), resume)
+    for name, cfg in given.items():
         if name in results.done:
             continue
         if progress:
             print(f"bench {name} ({res}x{res}):", flush=True)
-        results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress, samplers=samplers))
+        results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress, samplers=samplers,
+                                 cfg=cfg))
     rows = results.write()
     md = format_summary(rows, settings)
     with atomic_write(out / "bench.md") as tmp:
@@ -412,7 +421,11 @@ def add_parser(sub):
     from ..options import add_resolution, add_results_options, positive_int
 
     s = sub.add_parser("bench", help="equal-error speedup: gaussian_cone against volpath and volpath_grid")
-    s.add_argument("configs", nargs="*", help="config names (default: all)")
+    s.add_argument("configs", nargs="*", help="config names (default: all); with --sweep, data set names "
+                   "(default: those no config uses)")
+    s.add_argument("--sweep", type=int, metavar="SEED", default=None,
+                   help="bench the scenes `volcone sweep --seed SEED` draws (scenes no config describes) "
+                        "instead of configs; results in results/bench_sweep/seed<SEED> by default")
     add_resolution(s, default=256, square=True)
     s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
                    help="gaussian_cone's spp (default 4 16 64)")
@@ -431,8 +444,20 @@ def _cmd(args) -> int:
 
     check_ref_noise(args.ref_noise)
     set_variant(args.variant)
-    _, md = run(args.configs or list_configs(), res=args.res, spp_list=sorted(set(args.spp)),
-                ref_noise=args.ref_noise, ablations=args.ablations, out=args.out, resume=not args.fresh,
+    configs, out = args.configs or list_configs(), args.out
+    if args.sweep is not None:
+        from .sweep import draw_for, unused_datasets
+        from ..volumes import catalog
+
+        known = catalog()
+        bad = [d for d in args.configs if d not in known]
+        if bad:
+            raise ValueError(f"volcone bench --sweep: unknown data set(s) {bad}; accepted: {sorted(known)}")
+        configs = [cfg for cfg, _ in draw_for(args.sweep, args.configs or unused_datasets())]
+        if Path(out) == RESULTS:
+            out = RESULTS / "bench_sweep" / f"seed{args.sweep}"
+    _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),
+                ref_noise=args.ref_noise, ablations=args.ablations, out=out, resume=not args.fresh,
                 samplers=tuple(args.samplers))
     print(md)
     return 0

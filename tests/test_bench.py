@@ -52,6 +52,31 @@ def test_a_tiny_bench_writes_its_tables_and_resumes(tmp_path, monkeypatch):
     assert [x["config"] for x in saved["rows"]] == [str(cfg), "other"]
 
 
+def test_a_bench_of_a_drawn_scene_runs_it_under_its_name(tmp_path, monkeypatch):
+    """``run`` takes Config objects too (the scenes ``volcone bench --sweep`` draws): each row under the
+    config's name, resumed by it; --sweep draws the same scenes as ``volcone sweep`` of that seed."""
+    from test_bad_input import SMALL_TOML
+
+    from volcone.config import from_dict
+    from volcone.reference import sweep
+
+    try:
+        import tomllib
+    except ImportError:  # Python < 3.11
+        import tomli as tomllib
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4)})
+    cfg = from_dict({**tomllib.loads(SMALL_TOML), "name": "drawn_s1"}, "a drawn scene")
+    rows, md = bench.run([cfg], res=8, spp_list=(2,), ref_noise=0.2, out=tmp_path / "out", progress=False)
+    assert [r["config"] for r in rows] == ["drawn_s1"] and "drawn_s1" in md
+    assert rows[0]["variants"] and np.isfinite(rows[0]["variants"][0]["rel_rmse"])
+    monkeypatch.setattr(bench, "bench_config", lambda *a, **k: pytest.fail("a finished scene was run again"))
+    bench.run([cfg], res=8, spp_list=(2,), ref_noise=0.2, out=tmp_path / "out", progress=False)
+    drawn = [c.name for c, _ in sweep.draw_for(1, ["fuel", "tooth"])]
+    assert drawn == [c.name for c, _ in sweep.draw_configs(1, sweep.unused_datasets())
+                     if c.volume["dataset"] in ("fuel", "tooth")]
+
+
 def test_a_bench_with_another_sampler_renders_the_spp_it_takes(tmp_path, monkeypatch):
     """``samplers``: the default's rows under Mitsuba's orthogonal sampler too, at the counts it renders
     (squares of primes: 2 and 4 -> 4, 9 -> 9), with a column of their own; an unknown sampler is refused."""
