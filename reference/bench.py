@@ -57,6 +57,8 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("accurate", {"preset": "accurate"}, None),
 ]
 DEFAULT_LABEL = "default"
+#: the references' noise on the object for drawn scenes (``--sweep``), rendered here: as ``volcone sweep``'s
+SWEEP_REF_NOISE = 0.012
 
 
 def _timed(scene, integ, spp, seed=0, compile_time=False):
@@ -433,8 +435,8 @@ def add_parser(sub):
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
-    add_results_options(s, RESULTS, 0.02, ": the committed ones")
-    s.set_defaults(func=_cmd)
+    add_results_options(s, RESULTS, 0.02, f": the committed ones; {SWEEP_REF_NOISE} with --sweep, rendered here")
+    s.set_defaults(func=_cmd, ref_noise=None)  # None: by --sweep
 
 
 def _cmd(args) -> int:
@@ -442,7 +444,8 @@ def _cmd(args) -> int:
     from ..config import list_configs
     from ..options import check_ref_noise
 
-    check_ref_noise(args.ref_noise)
+    ref_noise = args.ref_noise if args.ref_noise is not None else 0.02 if args.sweep is None else SWEEP_REF_NOISE
+    check_ref_noise(ref_noise)
     set_variant(args.variant)
     configs, out = args.configs or list_configs(), args.out
     if args.sweep is not None:
@@ -457,7 +460,7 @@ def _cmd(args) -> int:
         if Path(out) == RESULTS:
             out = RESULTS / "bench_sweep" / f"seed{args.sweep}"
     _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),
-                ref_noise=args.ref_noise, ablations=args.ablations, out=out, resume=not args.fresh,
+                ref_noise=ref_noise, ablations=args.ablations, out=out, resume=not args.fresh,
                 samplers=tuple(args.samplers))
     print(md)
     return 0
