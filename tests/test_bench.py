@@ -60,10 +60,7 @@ def test_a_bench_of_a_drawn_scene_runs_it_under_its_name(tmp_path, monkeypatch):
     from volcone.config import from_dict
     from volcone.reference import sweep
 
-    try:
-        import tomllib
-    except ImportError:  # Python < 3.11
-        import tomli as tomllib
+    import tomllib
     monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4)})
     cfg = from_dict({**tomllib.loads(SMALL_TOML), "name": "drawn_s1"}, "a drawn scene")
