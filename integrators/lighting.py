@@ -177,6 +177,16 @@ class Lighting:
         f = self.filtered.get(kind)
         return self.env_radiance(d, active) if f is None else f.eval(d, active)
 
+    def sky_through(self, kind: str, p, d, half_angle_deg, length, active, cone_T):
+        """The sky's radiance through the cone ``kind`` about d, times the cone's transmittance (Color3f):
+        where the sky is prefiltered for its sub-cones (kind ``<kind>_sub``), along each sub-cone's direction
+        with that sub-cone's own transmittance, else the sky's mean over the cone times the cone's."""
+        sub = kind + "_sub"
+        if sub in self.filtered:
+            return cone_T(kind, p, d, half_angle_deg, length, active,
+                          radiance=lambda dd: self.cone_radiance(sub, dd, active))
+        return self.cone_radiance(kind, d, active) * cone_T(kind, p, d, half_angle_deg, length, active)
+
     def ambient(self, p, wi, active, cone_T, rotation=None, subset=None, by_radiance=True):
         """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones.
 
@@ -192,12 +202,8 @@ class Lighting:
             w = opaque(lob.cone_weight)
             if not self.traces_ao:
                 S += w * self.cone_radiance("ao", wi, active)
-            elif "ao_sub" in self.filtered:  # the sky along each sub-cone's direction, with its transmittance
-                S += w * cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao, active,
-                                radiance=lambda dd: self.cone_radiance("ao_sub", dd, active))
             else:
-                S += w * self.cone_radiance("ao", wi, active) * cone_T("ao", p, wi, lob.cone_half_angle_deg, L_ao,
-                                                                       active)
+                S += w * self.sky_through("ao", p, wi, lob.cone_half_angle_deg, L_ao, active, cone_T)
         if not lob.sphere_weights:
             return S
         frame = mi.Frame3f(wi)
@@ -209,14 +215,9 @@ class Lighting:
                 d = frame.to_world(mi.Vector3f(*lob.sphere_dirs[k]))
                 S += opaque(w) * self.cone_radiance("sphere", d, active)
             return S
-        per_sub_cone = "sphere_sub" in self.filtered
 
-        def traced(d, w):  # w x the cone's radiance x transmittance along d
-            if per_sub_cone:  # the sky's radiance along each sub-cone's direction, with its transmittance
-                return w * cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active,
-                                  radiance=lambda dd: self.cone_radiance("sphere_sub", dd, active))
-            T = cone_T("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active)
-            return w * self.cone_radiance("sphere", d, active) * T
+        def traced(d, w):  # w x the sky through the sphere cone about d
+            return w * self.sky_through("sphere", p, d, lob.sphere_half_angle_deg, L_ao, active, cone_T)
 
         def direction(k):
             return frame.to_world(mi.Vector3f(*(dr.gather(mi.Float, self.sph_dir[c], k) for c in range(3))))
