@@ -57,8 +57,9 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("accurate", {"preset": "accurate"}, None),
 ]
 DEFAULT_LABEL = "default"
-#: the references' noise on the object for drawn scenes (``--sweep``), rendered here: as ``volcone sweep``'s
-SWEEP_REF_NOISE = 0.012
+#: the references' noise on the object: for configs that of the committed ones; for drawn scenes
+#: (``--sweep``), rendered here, that of ``volcone sweep``
+CONFIG_REF_NOISE, SWEEP_REF_NOISE = 0.02, 0.012
 
 
 def _timed(scene, integ, spp, seed=0, compile_time=False):
@@ -435,7 +436,8 @@ def add_parser(sub):
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
-    add_results_options(s, RESULTS, 0.02, f": the committed ones; {SWEEP_REF_NOISE} with --sweep, rendered here")
+    add_results_options(s, RESULTS, CONFIG_REF_NOISE,
+                        f": the committed ones; {SWEEP_REF_NOISE} with --sweep, rendered here")
     s.set_defaults(func=_cmd, ref_noise=None)  # None: by --sweep
 
 
@@ -444,19 +446,16 @@ def _cmd(args) -> int:
     from ..config import list_configs
     from ..options import check_ref_noise
 
-    ref_noise = args.ref_noise if args.ref_noise is not None else 0.02 if args.sweep is None else SWEEP_REF_NOISE
+    ref_noise = args.ref_noise
+    if ref_noise is None:
+        ref_noise = CONFIG_REF_NOISE if args.sweep is None else SWEEP_REF_NOISE
     check_ref_noise(ref_noise)
     set_variant(args.variant)
     configs, out = args.configs or list_configs(), args.out
     if args.sweep is not None:
-        from .sweep import draw_for, unused_datasets
-        from ..volumes import catalog
+        from .sweep import checked_datasets, draw_for
 
-        known = catalog()
-        bad = [d for d in args.configs if d not in known]
-        if bad:
-            raise ValueError(f"volcone bench --sweep: unknown data set(s) {bad}; accepted: {sorted(known)}")
-        configs = [cfg for cfg, _ in draw_for(args.sweep, args.configs or unused_datasets())]
+        configs = [cfg for cfg, _ in draw_for(args.sweep, checked_datasets(args.configs))]
         if Path(out) == RESULTS:
             out = RESULTS / "bench_sweep" / f"seed{args.sweep}"
     _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),

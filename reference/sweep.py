@@ -41,6 +41,18 @@ def unused_datasets() -> list[str]:
     return [d for d in catalog() if d not in used]
 
 
+def checked_datasets(names) -> list[str]:
+    """``names`` (data sets of the catalog, in the order given), or :func:`unused_datasets` if none; an
+    unknown name is refused, naming it and what is accepted."""
+    from ..volumes import catalog
+
+    known = catalog()
+    bad = [d for d in names if d not in known]
+    if bad:
+        raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
+    return list(names) or unused_datasets()
+
+
 def scene_table(dataset: str, rng: random.Random, model: str, name: str) -> dict:
     """A config table for ``dataset`` drawn with ``rng`` (transfer function at density scale 1)."""
     return {"name": name, "description": f"volcone sweep: {dataset}, {model}",
@@ -319,17 +331,13 @@ def add_parser(sub):
 def _cmd(args) -> int:
     from .. import set_variant
     from ..options import check_ref_noise, parse_defines
-    from ..volumes import catalog
 
     set_variant(args.variant)
     check_ref_noise(args.ref_noise)
-    known = catalog()
-    bad = [d for d in args.datasets if d not in known]
-    if bad:
-        raise ValueError(f"unknown data set(s) {bad}; accepted: {sorted(known)}")
+    datasets = checked_datasets(args.datasets)
     params = parse_defines(args.define)
     out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands, args.lamps)
-    rows = sweep(args.seed, args.datasets or None, args.res, tuple(args.spp), args.ref_noise, params, out,
+    rows = sweep(args.seed, datasets, args.res, tuple(args.spp), args.ref_noise, params, out,
                  resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
                               "params": params, "wide": args.wide, "bands": args.bands, "lamps": args.lamps}))
