@@ -47,8 +47,11 @@ def _env_on_grid(env, width: int, height: int, supersample: int = 2) -> np.ndarr
     v = np.array(env.eval(si), np.float64)
     L = v.reshape(3, -1).T if v.ndim == 2 else np.repeat(v.reshape(-1, 1), 3, 1)
     s = supersample
-    # the sub-texels of one texel lie at nearly the same latitude: their plain mean is the texel's mean
-    return L.reshape(height, s, width, s, 3).mean(axis=(1, 3))
+    # each sub-texel weighted by its solid angle, sin(theta) (a plain mean is 3x off in the rows at the pole:
+    # a sun at the zenith of a sky image came out 1.13x as bright as the environment there, scratch)
+    w = np.sin((np.arange(height * s) + 0.5) / (height * s) * math.pi).reshape(height, s)
+    wL = (L.reshape(height, s, width, s, 3) * w[:, :, None, None, None]).sum(axis=(1, 3))
+    return wL / (s * w.sum(axis=1))[:, None, None]
 
 
 def output_res(half_angle_deg: float) -> tuple[int, int]:

@@ -6,7 +6,8 @@ transmittance, not along its own direction, and its shadows are lost (a hazy sun
 against volpath, a gradient sky 0.04-0.05; README). Image-based lighting does the same as here: the sky's
 light above a threshold in a compact region becomes a distant light of the region's power, direction and
 angular size, traced by its own shadow cone, and the sky keeps the rest (its radiance there clipped to the
-threshold, the colour kept), so that no light is counted twice or lost.
+threshold, the colour kept), so that no light is counted twice or lost. A sun low over the horizon sits in
+a bright aureole that the threshold joins to it: its disk is found at a higher threshold.
 
 Units: radiance per texel (the environment's), solid angles in steradians, angles in degrees.
 """
@@ -74,19 +75,68 @@ def _components(mask: np.ndarray) -> np.ndarray:
     return np.array([root(i) for i in range(n + 1)])[lab]
 
 
+def _region_light(L, Y, m, t, omega):
+    """(the light above the threshold ``t`` in region ``m``, in the texels' colour (n, 3); its luminance x
+    solid angle per texel (n))."""
+    excess = L[m] * (1.0 - t / Y[m])[:, None]
+    return excess, (excess @ _LUMA) * omega[m]
+
+
+def _about_centroid(dirs, m, w):
+    """(the unit centroid of light ``w`` over region ``m``, the texels' angles from it (deg))."""
+    c = (w[:, None] * dirs[m]).sum(0)
+    c /= np.linalg.norm(c)
+    return c, np.degrees(np.arccos(np.clip(dirs[m] @ c, -1.0, 1.0)))
+
+
+def _half_angle(w, ang, omega_m) -> float:
+    """The half-angle (deg) of the uniform disk with the second moment of light ``w`` at angles ``ang`` about
+    its centroid, the texels' own extent counted (a region of one texel is as wide as the texel)."""
+    texel = np.degrees(np.sqrt(omega_m / math.pi))
+    return float(np.sqrt(2.0 * (w * (ang ** 2 + 0.5 * texel ** 2)).sum() / w.sum()))
+
+
+def _cores(L, Y, m, t, dirs, omega, max_half_angle_deg):
+    """[(mask, threshold)]: the compact parts of region ``m`` (above ``t``), looked for at twice the
+    threshold, four times, ... where the region is wider than a sun (a low sun in its bright aureole: the two
+    together reach past ``max_half_angle_deg``, the disk alone does not) or where its parts above twice the
+    threshold are less than half as wide and hold half its light (a sun in a glow that is compact too)."""
+    _, w = _region_light(L, Y, m, t, omega)
+    _, ang = _about_centroid(dirs, m, w)
+    compact = bool(ang.max() <= max_half_angle_deg)
+    t2 = 2.0 * t
+    if not Y[m].max() > t2:
+        return [(m, t)] if compact else []
+    lab = _components(m & (Y > t2))
+    sub = [core for r in np.unique(lab[lab > 0])
+           for core in _cores(L, Y, lab == r, t2, dirs, omega, max_half_angle_deg)]
+    if not compact:
+        return sub
+    half = _half_angle(w, ang, omega[m])
+    light, narrower = 0.0, True
+    for mc, tc in sub:
+        _, wc = _region_light(L, Y, mc, tc, omega)
+        light += wc.sum()
+        narrower &= _half_angle(wc, _about_centroid(dirs, mc, wc)[1], omega[mc]) < 0.5 * half
+    return sub if sub and narrower and light >= 0.5 * w.sum() else [(m, t)]
+
+
 def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: float = SUN_THRESHOLD,
                max_half_angle_deg: float = SUN_MAX_HALF_ANGLE_DEG, min_power: float = SUN_MIN_POWER,
                max_count: int = SUN_MAX_COUNT):
     """(residual sky (h, w, 3), [EnvSun, ...]) of an environment's radiance ``L`` (h, w, 3) on a lat-long grid
     whose texels have directions ``dirs`` (h, w, 3) and solid angles ``omega`` (h, w).
 
-    The texels brighter than ``threshold`` x the sky's median luminance form regions; each region within
+    The texels brighter than ``threshold`` x the sky's median luminance form regions; a region within
     ``max_half_angle_deg`` of its power's centroid and with at least ``min_power`` of the environment's
     power becomes a sun: its light above the threshold (per texel L (1 - t / Y), Y the texel's luminance)
     is the sun's power, its direction that light's centroid, its half-angle sqrt(2 <angle^2>) about it (the
-    uniform disk with the same second moment); of more than ``max_count`` such regions the most powerful.
-    The residual is L with the suns' light taken out. Without such a region the residual is L itself and
-    the list is empty."""
+    uniform disk with the same second moment). A region wider than that, or with a much narrower core, is
+    searched for compact cores at twice the threshold, four times, ... (:func:`_cores`): they are the suns,
+    each with its light above its own threshold, if together they hold at least half of the region's light
+    above the first one (a low sun in its aureole); else the region is a smooth bright part of the sky and
+    stays in it. Of more than ``max_count`` suns the most powerful. The residual is L with the suns' light
+    taken out. Without a sun the residual is L itself and the list is empty."""
     L = np.asarray(L, np.float64)
     Y = np.maximum(L @ _LUMA, 0.0)
     total = float((Y * omega).sum())
@@ -99,21 +149,18 @@ def split_suns(L: np.ndarray, dirs: np.ndarray, omega: np.ndarray, threshold: fl
     lab = _components(Y > t)
     found = []
     for r in np.unique(lab[lab > 0]):
-        m = lab == r
-        excess = L[m] * (1.0 - t / Y[m])[:, None]  # the light above the threshold, in the texel's colour
-        w = (excess @ _LUMA) * omega[m]
-        if w.sum() < min_power * total:
+        region = lab == r
+        cores = _cores(L, Y, region, t, dirs, omega, max_half_angle_deg)
+        lights = [_region_light(L, Y, m, tc, omega) for m, tc in cores]
+        if sum(w.sum() for _, w in lights) < 0.5 * _region_light(L, Y, region, t, omega)[1].sum():
             continue
-        c = (w[:, None] * dirs[m]).sum(0)
-        c /= np.linalg.norm(c)
-        ang = np.degrees(np.arccos(np.clip(dirs[m] @ c, -1.0, 1.0)))
-        if ang.max() > max_half_angle_deg:
-            continue
-        # the texels' own extent: a region of one texel is as wide as the texel
-        texel = np.degrees(np.sqrt(omega[m] / math.pi))
-        half = float(np.sqrt(2.0 * (w * (ang ** 2 + 0.5 * texel ** 2)).sum() / w.sum()))
-        found.append((float(w.sum()), m, excess, EnvSun(tuple(float(x) for x in c), half,
-                                                        tuple(float(x) for x in (excess * omega[m][:, None]).sum(0)))))
+        for (m, _), (excess, w) in zip(cores, lights):
+            if w.sum() < min_power * total:
+                continue
+            c, ang = _about_centroid(dirs, m, w)
+            power = tuple(float(x) for x in (excess * omega[m][:, None]).sum(0))
+            found.append((float(w.sum()), m, excess,
+                          EnvSun(tuple(float(x) for x in c), _half_angle(w, ang, omega[m]), power)))
     found.sort(key=lambda f: -f[0])
     residual = L.copy()
     for _, m, excess, _ in found[:max_count]:

@@ -122,3 +122,70 @@ def test_of_many_suns_the_most_powerful_are_kept_and_the_rest_stays_in_the_sky()
     assert kept == [2, 3, 4, 5]
     np.testing.assert_allclose(_power(res, om) + sum(np.asarray(s.power) for s in suns), _power(L, om), rtol=1e-9)
     assert res.max() > 100  # the two faintest stay in the sky
+
+
+def _cap_power(env, centre, radius_deg, n=400, m=720) -> float:
+    """The luminance x solid angle of the environment (read through Mitsuba, as volpath sees it) within
+    ``radius_deg`` of ``centre``, on a fine polar grid about it."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.env_suns import _LUMA
+
+    c = np.asarray(centre, float) / np.linalg.norm(centre)
+    x = np.cross(c, [1.0, 0.0, 0.0] if abs(c[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(c, x)
+    th = (np.arange(n) + 0.5) / n * math.radians(radius_deg)
+    ph = (np.arange(m) + 0.5) / m * 2 * math.pi
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    d = np.sin(T)[..., None] * (np.cos(P)[..., None] * x + np.sin(P)[..., None] * y) + np.cos(T)[..., None] * c
+    d = d.reshape(-1, 3).astype(np.float32)
+    si = dr.zeros(mi.SurfaceInteraction3f, len(d))
+    si.wi = -mi.Vector3f(d[:, 0], d[:, 1], d[:, 2])
+    Y = np.array(env.eval(si)).T @ _LUMA
+    return float((Y * (np.sin(T) * (th[1] - th[0]) * (ph[1] - ph[0])).ravel()).sum())
+
+
+@pytest.mark.parametrize("elevation_deg", [5.0, 9.0, 30.0, 89.9])
+def test_a_low_or_high_sun_is_one_sun_with_the_power_of_the_sky_there(elevation_deg):
+    """The clear sky (volcone/sky.py) with a one-degree sun. Low over the horizon its circumsolar aureole is
+    above the threshold too, and sun and aureole together reach past the largest sun (16 degrees at 9
+    degrees up): the disk alone is found at a higher threshold and the aureole stays in the sky (before, no
+    sun was found, and the sphere cones lit it through their sub-cones' prefiltered sky: hydrogen_atom_sk1
+    of ``volcone sweep --skies`` 0.22 relative RMSE at 16 spp). At the zenith, the map's pole, the texels'
+    sub-samples are weighted by their solid angles (a plain mean: 1.13x the power there). Either way the
+    sun's power is that of the environment within a degree of its disk, as Mitsuba reads it (its bilinear
+    lookup halves a sun at the pole: volpath sees that too), less the aureole there."""
+    import mitsuba as mi
+
+    from volcone.integrators.env_suns import env_without_suns
+    from volcone.scene import _clear_sky_dict
+
+    el, az = math.radians(elevation_deg), 0.6
+    to_sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    li = {"sun_direction": list(-to_sun), "ambient": 1.0, "sun_half_angle": 1.0, "sun_irradiance": 4 * math.pi * 0.8}
+    env = mi.load_dict(_clear_sky_dict(li, (0.0, 0.0, 1.0)))
+    res, suns = env_without_suns(env)
+    assert len(suns) == 1, suns
+    s = suns[0]
+    assert math.degrees(math.acos(min(1.0, float(np.dot(s.to_light, to_sun))))) < 0.3
+    assert 0.8 < s.half_angle_deg < 1.6, s.half_angle_deg
+    assert 0.95 < np.mean(s.power) / _cap_power(env, to_sun, 2.0) < 1.0
+    assert res.max() < 0.05 * np.mean(s.power) / (math.pi * math.radians(1.0) ** 2)  # no disk left in the sky
+
+
+def test_a_sun_in_a_wide_glow_is_taken_out_and_the_glow_stays():
+    """A compact sun in a wide bright glow that the threshold joins to it: the sun alone is a sun, its power
+    the light above its own threshold, the glow the sky's; the light is all kept."""
+    d, om = _grid()
+    c = np.array([0.3, 0.5, 0.4])
+    c = c / np.linalg.norm(c)
+    glow = _blob(d, c, 10.0, 40.0)
+    sun = _blob(d, c, 0.6, 5000.0)
+    L = _gradient() + (glow + sun)[..., None]
+    res, suns = split_suns(L, d, om)
+    assert len(suns) == 1 and suns[0].half_angle_deg < 3.0, suns
+    sun_power = (sun * om).sum()
+    assert np.mean(suns[0].power) == pytest.approx(sun_power, rel=0.15)
+    np.testing.assert_allclose(_power(res, om) + np.asarray(suns[0].power), _power(L, om), rtol=1e-9)
