@@ -6,7 +6,9 @@ transfer function from the volume's histogram (``[transfer] auto``) scaled so th
 across the box is one of :data:`DEPTHS` (the moderate densities where volpath is cheapest and cone tracing
 has the least advantage), a camera at a random azimuth, elevation, distance and field of view, the lighting
 models in turn (ao, shadow, both; one further on per seed), a random AO half-angle, sun direction and sun
-size, and split 3 or 7. With ``wide`` it also draws what else a config may say (:func:`wide_table`): a
+size, and split 3 or 7. With ``skies`` every scene is lit by a clear sky image holding its sun
+(:func:`draw_sky`: the ``both`` model, an environment map, the sun's elevation and its share of the light
+drawn). With ``wide`` it also draws what else a config may say (:func:`wide_table`): a
 floor under the box, a visible background, the ``both`` model's cone weight, the ambient radiance, a film
 that is not square, a camera closer in and aimed off the centre, another up axis, and Mitsuba's
 ``independent`` sampler as well as ``multijitter``. Each scene is rendered by gaussian_cone (the default
@@ -76,11 +78,11 @@ def _unit(v) -> list:
     return [x / n for x in v]
 
 
-def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False) -> Path:
+def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False, skies: bool = False) -> Path:
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
-    draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights (nested in that
-    order)."""
-    parts = [n for n, on in (("wide", wide), ("bands", bands), ("lamps", lamps)) if on]
+    draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights, ``skies/`` for the
+    sky images (nested in that order)."""
+    parts = [n for n, on in (("wide", wide), ("bands", bands), ("lamps", lamps), ("skies", skies)) if on]
     return RESULTS.joinpath(*parts, f"seed{seed}")
 
 
@@ -100,6 +102,28 @@ def draw_lamp(rng: random.Random, up) -> list:
         v = [a - 2 * along * b for a, b in zip(v, up)]
     r = rng.uniform(1.2, 1.5) if rng.random() < 0.5 else rng.uniform(1.5, 3.0)
     return [r * x for x in v]
+
+
+def draw_sky(rng: random.Random, up) -> dict:
+    """``[lighting]`` keys for a clear sky image holding the sun (``sky = "clear"``, volcone/sky.py; the
+    ``both`` model, the only one with a sky): the sun 5-75 degrees above the horizon about ``up``, at a random
+    azimuth, with an irradiance of 0.25-2 x 4 pi on a plane facing it (bonsai_sky's 4 pi gives about 2.7x the
+    sky's irradiance on the ground: from a hazy day to a clear one)."""
+    up = _unit(up)
+    helper = [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0]
+    dot = sum(a * b for a, b in zip(helper, up))
+    x = _unit([h - dot * u for h, u in zip(helper, up)])
+    y = [up[1] * x[2] - up[2] * x[1], up[2] * x[0] - up[0] * x[2], up[0] * x[1] - up[1] * x[0]]
+    el, az = math.radians(rng.uniform(5.0, 75.0)), rng.uniform(0.0, 2 * math.pi)
+    to_sun = [math.cos(el) * (math.cos(az) * a + math.sin(az) * b) + math.sin(el) * u for a, b, u in zip(x, y, up)]
+    return {"model": "both", "sky": "clear", "sun_direction": [-c for c in to_sun],
+            "sun_irradiance": 4 * math.pi * rng.uniform(0.25, 2.0)}
+
+
+def sun_elevation_deg(lighting: dict, up) -> float:
+    """The sun's elevation above the horizon about ``up`` (degrees) of a ``[lighting]`` table."""
+    d, u = _unit(lighting["sun_direction"]), _unit(up)
+    return math.degrees(math.asin(max(-1.0, min(1.0, -sum(a * b for a, b in zip(d, u))))))
 
 
 def draw_bands(rng: random.Random) -> list:
@@ -142,7 +166,8 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 
-def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False, lamps: bool = False):
+def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False, lamps: bool = False,
+                  skies: bool = False):
     """(data set, config table, optical depth, bands or None) per data set, in the order of the draws: cheap
     (no grids), so that the draws of data sets not wanted can be made just to keep the sequence. The wide
     draws and the bands come from generators of their own: the other draws stay those of earlier sweeps."""
@@ -150,7 +175,11 @@ def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False
     rng_wide = random.Random(f"wide {seed}")
     rng_bands = random.Random(f"bands {seed}")
     rng_lamps = random.Random(f"lamps {seed}")
-    tag = ("w" if wide else "s") + ("b" if bands else "") + ("p" if lamps else "")
+    rng_skies = random.Random(f"skies {seed}")
+    if lamps and skies:
+        raise ValueError("volcone sweep: --lamps and --skies together; accepted: one of them (a sky image "
+                         "holds its sun, which a point light would replace)")
+    tag = ("w" if wide else "s") + ("b" if bands else "") + ("p" if lamps else "") + ("k" if skies else "")
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
         table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{tag}{seed}")
@@ -160,6 +189,9 @@ def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False
             lamp = draw_lamp(rng_lamps, table["camera"].get("up", [0.0, 0.0, 1.0]))
             if table["lighting"]["model"] != "ao":
                 table = {**table, "lighting": {**table["lighting"], "point_light": lamp}}
+        if skies:
+            sky = draw_sky(rng_skies, table["camera"].get("up", [0.0, 0.0, 1.0]))
+            table = {**table, "lighting": {**table["lighting"], **sky}}
         yield ds, table, depth, (draw_bands(rng_bands) if bands else None)
 
 
@@ -186,17 +218,17 @@ def _scaled(ds: str, table: dict, depth: float, seed: int, bands=None):
 
 
 def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
-                 lamps: bool = False) -> list:
+                 lamps: bool = False, skies: bool = False) -> list:
     """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
     with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), with ``bands``
     a banded transfer function (:func:`draw_bands`) instead of the histogram's default, with ``lamps`` a point
-    light (:func:`draw_lamp`) instead of the sun."""
+    light (:func:`draw_lamp`) instead of the sun, with ``skies`` a sky image holding the sun (:func:`draw_sky`)."""
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, datasets, wide, res, bands, lamps)]
+            _drawn_tables(seed, datasets, wide, res, bands, lamps, skies)]
 
 
 def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
-             lamps: bool = False) -> list:
+             lamps: bool = False, skies: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order, then over the configs' data sets in the catalog's order, so that a
     sweep of some of them renders the same scenes under the same names as a sweep of all, and resumes or
@@ -207,11 +239,11 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
     order = unused + [d for d in catalog() if d not in unused]
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, order, wide, res, bands, lamps) if ds in wanted]
+            _drawn_tables(seed, order, wide, res, bands, lamps, skies) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
-          resume=True, progress=True, wide=False, bands=False, lamps=False) -> list[dict]:
+          resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
     rows of these scenes."""
@@ -226,7 +258,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps)
+    drawn = draw_for(seed, datasets, wide, res, bands, lamps, skies)  # refuses bad draws before writing
+    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps, skies)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
     if wide:
@@ -235,7 +268,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
         settings["bands"] = True
     if lamps:
         settings["lamps"] = True
-    drawn = draw_for(seed, datasets, wide, res, bands, lamps)
+    if skies:
+        settings["skies"] = True
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -264,6 +298,9 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
                "ref_spp": ref.meta["spp"], "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "errors": errs}
         if li.get("point_light") is not None:
             row["point_light"] = li["point_light"]
+        if li.get("sky", "constant") != "constant":
+            row["sky"] = {"kind": li["sky"], "sun_elevation": sun_elevation_deg(li, cfg.camera["up"]),
+                          "sun_irradiance": li["sun_irradiance"]}
         if wide:
             row.update(film=list(film), sampler=cfg.camera["sampler"], floor=bool(cfg.surfaces["floor"]),
                        background=not li["hide_emitters"], cone_weight=li["cone_weight"],
@@ -282,7 +319,8 @@ def format_table(rows, settings) -> str:
     spps = [str(s) for s in settings["spp"]]
     wide = bool(settings.get("wide"))
     cmd = (f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
-           + (" --bands" if settings.get("bands") else "") + (" --lamps" if settings.get("lamps") else ""))
+           + (" --bands" if settings.get("bands") else "") + (" --lamps" if settings.get("lamps") else "")
+           + (" --skies" if settings.get("skies") else ""))
     extra = ["film", "sampler", "floor", "background", "cone weight"] if wide else []
     head = (f"`{cmd}`: gaussian_cone (params {settings['params'] or 'default'}, "
             f"{'the drawn sampler' if wide else 'multijitter'}) on scenes drawn from seed {settings['seed']}, "
@@ -301,6 +339,9 @@ def format_table(rows, settings) -> str:
                      f"{r['cone_weight']:.2f}" if r["model"] == "both" else "-"] + cells
         sun = f"{r['sun_half_angle']:g}" if r.get("point_light") is None else \
             f"point at {math.sqrt(sum(x * x for x in r['point_light'])):.1f} radii"
+        if r.get("sky"):  # the sun's elevation and its irradiance over 4 pi
+            k = r["sky"]
+            sun += f" in the sky at {k['sun_elevation']:.0f} deg, {k['sun_irradiance'] / (4 * math.pi):.2f}"
         lines.append(f"| {r['config']} | {r['model']} | {r['max_optical_depth']:.0f} | {r['split']} | "
                      f"{r['ao_half_angle']:g} / {sun} | " + " | ".join(cells) + " |")
     worst = {s: max((r["errors"][s]["rel_rmse"] for r in rows if s in r["errors"]), default=math.nan) for s in spps}
@@ -322,6 +363,8 @@ def add_parser(sub):
     s.add_argument("--bands", action="store_true", help="a transfer function of one or two narrow bands of "
                    "values (a material's boundary as a thin shell) instead of the histogram's default ramp")
     s.add_argument("--lamps", action="store_true", help="a point light instead of the sun, 1.2-3 box radii out")
+    s.add_argument("--skies", action="store_true", help="every scene under a clear sky image holding its sun "
+                   "(model both), the sun 5-75 degrees up, 0.25-2x 4 pi")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     add_results_options(s, None, 0.012, ", rendered here", what="scenes")
@@ -336,9 +379,10 @@ def _cmd(args) -> int:
     check_ref_noise(args.ref_noise)
     datasets = checked_datasets(args.datasets)
     params = parse_defines(args.define)
-    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands, args.lamps)
+    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands, args.lamps, args.skies)
     rows = sweep(args.seed, datasets, args.res, tuple(args.spp), args.ref_noise, params, out,
-                 resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps)
+                 resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps, skies=args.skies)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params, "wide": args.wide, "bands": args.bands, "lamps": args.lamps}))
+                              "params": params, "wide": args.wide, "bands": args.bands, "lamps": args.lamps,
+                              "skies": args.skies}))
     return 0

@@ -320,6 +320,7 @@ BAD_ARGS = [
     ["bench", "--sweep", "1", "no_such_dataset"], ["bench", "--sweep", "x"],
     ["figures", "--res", "abc"], ["figures", "--spp", "-2"],
     ["sweep", "no_such_dataset"], ["sweep", "--res", "0"], ["sweep", "--ref-noise", "0"], ["sweep", "--spp", "0"],
+    ["sweep", "--lamps", "--skies"],
     ["doctor", "--no-such-flag"], ["no_such_command"],
 ]
 

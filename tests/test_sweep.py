@@ -167,3 +167,25 @@ def test_lamp_draws_put_a_point_light_where_the_sun_was():
         assert 1.2 <= r <= 3.0 and sum(a * b for a, b in zip(p, w.camera["up"])) >= 0
     assert any(c.lighting["point_light"] is not None for c, _ in lamps)
     assert results_dir(6, True, False, True).parts[-3:] == ("wide", "lamps", "seed6")
+
+
+def test_sky_draws_light_every_scene_by_a_clear_sky_holding_its_sun():
+    """``--skies``: the ``both`` model under the clear sky image, the sun 5-75 degrees above the horizon about
+    the camera's up axis (the wide draws' too) and 0.25-2 x 4 pi; the rest of the draw is the plain one's.
+    The drawn tables pass the config's own checks (which refuse a sun under the horizon). With ``--lamps``
+    it is refused, naming both."""
+    from volcone.reference.sweep import draw_configs, results_dir, sun_elevation_deg
+
+    sets = ["marschner_lobb", "tooth", "neghip", "fuel"]
+    for wide in (False, True):
+        plain, skies = draw_configs(3, sets, wide=wide), draw_configs(3, sets, wide=wide, skies=True)
+        for (p, dp), (k, dk) in zip(plain, skies):
+            assert k.name == p.name.replace("3", "k3") and k.camera == p.camera and dk == dp
+            li = k.lighting
+            assert li["model"] == "both" and li["sky"] == "clear"
+            assert 5.0 <= sun_elevation_deg(li, k.camera["up"]) <= 75.0
+            assert 0.25 * 4 * math.pi <= li["sun_irradiance"] <= 2 * 4 * math.pi
+            assert li["sun_half_angle"] == p.lighting["sun_half_angle"]
+    assert results_dir(3, False, False, False, True).parts[-2:] == ("skies", "seed3")
+    with pytest.raises(ValueError, match="--lamps and --skies"):
+        draw_configs(3, sets, lamps=True, skies=True)
