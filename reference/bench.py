@@ -429,6 +429,8 @@ def add_parser(sub):
     s.add_argument("--sweep", type=int, metavar="SEED", default=None,
                    help="bench the scenes `volcone sweep --seed SEED` draws (scenes no config describes) "
                         "instead of configs; results in results/bench_sweep/seed<SEED> by default")
+    s.add_argument("--skies", action="store_true", help="with --sweep: the scenes `volcone sweep --skies` draws "
+                   "(a clear sky image holding the sun); results in results/bench_sweep/skies/seed<SEED>")
     add_resolution(s, default=256, square=True)
     s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
                    help="gaussian_cone's spp (default 4 16 64)")
@@ -452,12 +454,15 @@ def _cmd(args) -> int:
     check_ref_noise(ref_noise)
     set_variant(args.variant)
     configs, out = args.configs or list_configs(), args.out
+    if args.skies and args.sweep is None:
+        raise ValueError("volcone bench: --skies without --sweep SEED; accepted: --skies with --sweep (the "
+                         "configs say their own sky)")
     if args.sweep is not None:
         from .sweep import checked_datasets, draw_for
 
-        configs = [cfg for cfg, _ in draw_for(args.sweep, checked_datasets(args.configs))]
+        configs = [cfg for cfg, _ in draw_for(args.sweep, checked_datasets(args.configs), skies=args.skies)]
         if Path(out) == RESULTS:
-            out = RESULTS / "bench_sweep" / f"seed{args.sweep}"
+            out = RESULTS.joinpath("bench_sweep", *(["skies"] if args.skies else []), f"seed{args.sweep}")
     _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),
                 ref_noise=ref_noise, ablations=args.ablations, out=out, resume=not args.fresh,
                 samplers=tuple(args.samplers))

@@ -1,6 +1,7 @@
 """Tests of ``volcone bench`` (volcone.reference.bench): the unbiased estimators' fit, and a tiny run end to end."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,6 +73,24 @@ def test_a_bench_of_a_drawn_scene_runs_it_under_its_name(tmp_path, monkeypatch):
     drawn = [c.name for c, _ in sweep.draw_for(1, ["fuel", "tooth"])]
     assert drawn == [c.name for c, _ in sweep.draw_configs(1, sweep.unused_datasets())
                      if c.volume["dataset"] in ("fuel", "tooth")]
+
+
+def test_bench_sweep_skies_benches_the_sky_draws_into_their_own_folder(monkeypatch):
+    """``volcone bench --sweep 1 --skies fuel``: the scene ``volcone sweep --skies`` draws (under a sky image),
+    written under ``bench_sweep/skies/seed1`` by default."""
+    from volcone.cli import main
+
+    seen = {}
+
+    def fake_run(configs, out, **kw):
+        seen.update(configs=configs, out=Path(out))
+        return [], "table"
+
+    monkeypatch.setattr(bench, "run", fake_run)
+    assert main(["bench", "--sweep", "1", "--skies", "fuel"]) == 0
+    (cfg,) = seen["configs"]
+    assert cfg.name == "fuel_sk1" and cfg.lighting["sky"] == "clear"
+    assert seen["out"] == bench.RESULTS / "bench_sweep" / "skies" / "seed1"
 
 
 def test_a_bench_with_another_sampler_renders_the_spp_it_takes(tmp_path, monkeypatch):

@@ -317,7 +317,7 @@ BAD_ARGS = [
     ["main", "--res", "-5"], ["main", "--res", "8", "9"], ["main", "--spp", "0"], ["main", "--ref-spp", "0"],
     ["evaluate", "--res", "-5"], ["evaluate", "--spp", "0"], ["evaluate", "--downsample", "0"],
     ["bench", "--res", "0"], ["bench", "--ref-noise", "0"], ["bench", "--spp", "0"], ["bench", "--samplers", "no_such"],
-    ["bench", "--sweep", "1", "no_such_dataset"], ["bench", "--sweep", "x"],
+    ["bench", "--sweep", "1", "no_such_dataset"], ["bench", "--sweep", "x"], ["bench", "--skies"],
     ["figures", "--res", "abc"], ["figures", "--spp", "-2"],
     ["sweep", "no_such_dataset"], ["sweep", "--res", "0"], ["sweep", "--ref-noise", "0"], ["sweep", "--spp", "0"],
     ["sweep", "--lamps", "--skies"],
