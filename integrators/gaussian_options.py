@@ -22,6 +22,7 @@ class GaussianConeOptions:
     sphere_cones: int = 8
     sphere_stride: int = 4
     ambient_selection: str = "radiance"
+    sphere_control: bool = False
     sphere_visibility: str = "sub_cone"
     sky_stride: int = 12
     sun_samples: int = 2
@@ -134,6 +135,7 @@ _READERS = {
     "sphere_cones": ("int", dict(lo=2, hi=64)),
     "sphere_stride": ("int", dict(lo=1, hi=64)),
     "ambient_selection": ("choice", dict(allowed=("radiance", "weight"))),
+    "sphere_control": ("bool", {}),
     "sphere_visibility": ("choice", dict(allowed=("cone", "sub_cone"))),
     "sky_stride": ("int", dict(lo=1, hi=64)),
     "sun_samples": ("int", dict(lo=1, hi=16)),

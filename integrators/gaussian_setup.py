@@ -29,10 +29,20 @@ def table_options(o: GaussianConeOptions) -> tuple:
     return tuple(getattr(o, f) for f in TABLE_OPTIONS)
 
 
+#: the sphere cones' control variate (``sphere_control``): a coarse cone of the paper's kind along each
+#: cone's axis, unsplit, without a near field, r_c = 4 sigma and its Gaussians 2.5 sigma apart (5-7 lookups)
+PILOT = "sphere_pilot"
+
+
 def add_table(t: DeviceTables, o: GaussianConeOptions, pyr: DevicePyramid, voxel: float, name: str,
               half_angle_deg: float, split: int, length: float, r_sigma: float | None = None) -> None:
     """Add cone ``name``'s sample table to ``t`` as the options ``o`` set it (``r_sigma``: instead of
-    ``o.r_sigma``); ``voxel``: the medium's voxel (world), the unit of ``o.near_step``."""
+    ``o.r_sigma``); ``voxel``: the medium's voxel (world), the unit of ``o.near_step``. The
+    :data:`PILOT` cone's table is its own."""
+    if name == PILOT:
+        t.add(name, half_angle_deg, 1, length, pyr.sigma0, pyr.n_levels, 1.5 * pyr.sigma0, 0.0, "unit", True,
+              voxel, 4.0, 0.0, 2.5)
+        return
     t.add(name, half_angle_deg, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
           o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel,
           o.r_sigma if r_sigma is None else r_sigma, o.near_min, o.sample_spacing)
@@ -68,6 +78,8 @@ def wanted_cones(lighting: Lighting, o: GaussianConeOptions) -> list:
         out.append(("ao", lob.cone_half_angle_deg, ao_split(o.split, lob.cone_half_angle_deg), lighting.L_ao))
     if lighting.traces_sphere:
         out.append(("sphere", lob.sphere_half_angle_deg, 3, lighting.L_ao))
+        if o.sphere_control and o.sphere_stride > 1:
+            out.append((PILOT, lob.sphere_half_angle_deg, 1, lighting.L_ao))
     if lighting.traces_suns:
         for i, s in enumerate(lighting.suns):
             out.append((f"sun{i}", max(s.half_angle_deg, o.shadow_min_angle), o.shadow_split, lighting.L_sh))

@@ -187,7 +187,7 @@ class Lighting:
                           radiance=lambda dd: self.cone_radiance(sub, dd, active))
         return self.cone_radiance(kind, d, active) * cone_T(kind, p, d, half_angle_deg, length, active)
 
-    def ambient(self, p, wi, active, cone_T, rotation=None, subset=None, by_radiance=True):
+    def ambient(self, p, wi, active, cone_T, rotation=None, subset=None, by_radiance=True, pilot=None):
         """Radiance from the environment scattered toward wi per unit albedo: AO cone + sphere cones.
 
         ``rotation`` (radians, Float): turn the sphere of cones about wi by this angle, so that a random angle
@@ -240,10 +240,23 @@ class Lighting:
         # cone (its cells hold 0.12-0.13 of the lobe each)
         picks = pick_in_strata(self.sphere_selection(frame, active, by_radiance), q, u)
         m = len(picks)
+        cv = None
+        if pilot is not None:  # a control variate: every cone's pilot, and the drawn ones' difference to it
+            cv = [opaque(w) * self.cone_radiance("sphere", d, active) * pilot(d)
+                  for w, d in ((w, frame.to_world(mi.Vector3f(*lob.sphere_dirs[k])))
+                               for k, w in enumerate(lob.sphere_weights))]
+            for c in cv:
+                S += c
 
         def body_sel(j, S):
             k, pk = stratum_choice(picks, j)
-            return j + 1, S + traced(direction(k), dr.gather(mi.Float, self.sph_w, k) / pk)
+            f = traced(direction(k), dr.gather(mi.Float, self.sph_w, k))
+            if cv is not None:
+                ck = cv[0]
+                for i in range(1, n_cones):
+                    ck = dr.select(k == i, cv[i], ck)
+                f = f - ck
+            return j + 1, S + f / pk
 
         _, S = dr.while_loop((mi.UInt32(0), S), lambda j, S: active & (j < m), body_sel,
                              labels=("j", "S"), label="sphere_cones")
@@ -264,7 +277,7 @@ class Lighting:
         return mix_with_floor(a, base)
 
     def inscattered(self, p, wi, active, cone_T, *, ambient=None, sun_T=None, rotation=None, subset=None,
-                    sun_dir=None, by_radiance=True):
+                    sun_dir=None, by_radiance=True, pilot=None):
         """S(p, wi): radiance scattered toward wi at p per unit albedo (Color3f).
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
@@ -276,7 +289,8 @@ class Lighting:
         0.25x (scratch)."""
         S = mi.Color3f(0.0)
         if self.env is not None:
-            S += self.ambient(p, wi, active, cone_T, rotation, subset, by_radiance) if ambient is None else ambient
+            S += self.ambient(p, wi, active, cone_T, rotation, subset, by_radiance, pilot) if ambient is None \
+                else ambient
         L_sh = opaque(self.L_sh)
         for j, light in enumerate(self.lights):
             d, dist, Li = self.toward_light(light, p, active)

@@ -80,23 +80,53 @@ def test_sphere_selection_sums_to_one_and_follows_the_sky():
     assert np.all(p.max(0) > 1.5 * p.min(0))
 
 
+@pytest.fixture(scope="module")
+def sky_runs():
+    """bonsai_sky at 24x24 (its volume downsampled 8x), 4 renders of 16 spp per set of parameters, cached for
+    this module's tests: ``sky_runs(**params)`` -> (4, h, w, c)."""
+    scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8})
+    done = {}
+
+    def runs(**kw):
+        key = tuple(sorted(kw.items()))
+        if key not in done:
+            done[key] = np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)
+                                  for s in range(4)])
+        return done[key]
+    return runs
+
+
+def _assert_same_image(runs, every):
+    """The renders ``runs`` (n, h, w, c) have the expectation of ``every``'s: means within 0.5 %, at most 2 %
+    of the pixels 4 standard deviations apart."""
+    assert abs(runs.mean() / every.mean() - 1) < 0.005, (runs.mean(), every.mean())
+    a, b = every.mean(0), runs.mean(0)
+    sd = np.sqrt((every.var(0, ddof=1) + runs.var(0, ddof=1)) / len(every)) + 1e-6 * a.max()
+    assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
+
+
 @pytest.mark.slow
-def test_sphere_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
+def test_sphere_cones_chosen_by_the_sky_are_unbiased_and_less_noisy(sky_runs):
     """bonsai_sky (a sky image with its sun taken out), downsampled: two of the eight sphere cones per
     shading point chosen by the sky's radiance give the image of all eight (means within 0.5 %, at most 2 %
     of the pixels 4 standard deviations apart), with less pixel noise than two chosen by the lobe's
     weights alone (measured 0.87x the pixel variance here; at 128x128, 16 spp, the error 0.0343 -> 0.0304)."""
-    scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8})
-
-    def runs(**kw):
-        return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)
-                         for s in range(4)])
-
-    every, sky, weight = runs(sphere_stride=1), runs(), runs(ambient_selection="weight")
-    assert abs(sky.mean() / every.mean() - 1) < 0.005, (sky.mean(), every.mean())
-    a, b = every.mean(0), sky.mean(0)
-    sd = np.sqrt((every.var(0, ddof=1) + sky.var(0, ddof=1)) / len(every)) + 1e-6 * a.max()
-    assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
+    every, sky, weight = sky_runs(sphere_stride=1), sky_runs(), sky_runs(ambient_selection="weight")
+    _assert_same_image(sky, every)
     ratio = sky.var(0, ddof=1).mean() / weight.var(0, ddof=1).mean()
     print(f"pixel variance, chosen by the sky / by the weights: {ratio:.3f}")
     assert ratio < 0.92
+
+
+@pytest.mark.slow
+def test_the_sphere_cones_control_variate_is_unbiased(sky_runs):
+    """``sphere_control``: every sphere cone's coarse pilot plus the drawn cones' difference to it, weighted
+    by their inverse probabilities, gives the image of all eight cones (bonsai_sky downsampled, as above:
+    means within 0.5 %, at most 2 % of the pixels 4 standard deviations apart), and is not noisier than
+    the subsets alone (its pixel variance printed; on marschner_lobb_sk1 at 128x128 the error at 16 spp
+    0.0344 -> 0.0259)."""
+    every, cv, plain = sky_runs(sphere_stride=1), sky_runs(sphere_control=True), sky_runs()
+    _assert_same_image(cv, every)
+    ratio = cv.var(0, ddof=1).mean() / plain.var(0, ddof=1).mean()
+    print(f"pixel variance, with the control variate / without: {ratio:.3f}")
+    assert ratio < 1.0
