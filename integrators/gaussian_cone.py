@@ -195,8 +195,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - |bool|
        - With ``sphere_stride`` > 1: a control variate for the subsets, every sphere cone's coarse pilot
          (one unsplit cone of the paper's kind along its axis, 5-7 lookups) plus the drawn cones'
-         difference to it, weighted by their inverse probabilities: unbiased, 5-25 % lower error at a
-         fixed spp for 1.1-1.2x the time. (Default: false)
+         difference to it, weighted by their inverse probabilities: unbiased, 1-25 % lower error at a
+         fixed spp for 1.1-1.2x the time (README, table of ideas). (Default: false)
      * - ambient_selection
        - |string|
        - How the subsets of ``sphere_stride`` and ``sky_stride`` are drawn, one cone of each q consecutive

@@ -194,7 +194,9 @@ class Lighting:
         per pixel sample averages its fixed directions out. ``subset`` (u (Float, uniform in [0, 1)), q (int)):
         trace one of each q consecutive sphere cones, drawn from u in proportion to the probabilities of
         :meth:`sphere_selection` (``by_radiance``) within them (:func:`pick_in_strata`): an unbiased estimate
-        of the whole sphere at 1/q of its cost."""
+        of the whole sphere at 1/q of its cost. ``pilot(d)`` (with ``subset``): a cheap transmittance of the
+        cone about d, whose value for every cone is added and subtracted from the drawn ones (a control
+        variate: unbiased whatever the pilot, less noisy where it follows the traced cones)."""
         S = mi.Color3f(0.0)
         lob = self.lobes
         L_ao = opaque(self.L_ao)
@@ -242,9 +244,9 @@ class Lighting:
         m = len(picks)
         cv = None
         if pilot is not None:  # a control variate: every cone's pilot, and the drawn ones' difference to it
+            dirs = [frame.to_world(mi.Vector3f(*d)) for d in lob.sphere_dirs]
             cv = [opaque(w) * self.cone_radiance("sphere", d, active) * pilot(d)
-                  for w, d in ((w, frame.to_world(mi.Vector3f(*lob.sphere_dirs[k])))
-                               for k, w in enumerate(lob.sphere_weights))]
+                  for w, d in zip(lob.sphere_weights, dirs)]
             for c in cv:
                 S += c
 
@@ -282,7 +284,7 @@ class Lighting:
 
         ``ambient``: the ambient term already known (an object-space cache), instead of tracing it;
         ``sun_T(i)``: sun i's transmittance already known, or None to trace it; ``rotation``, ``subset``,
-        ``by_radiance``: see :meth:`ambient`. ``sun_dir(axis, half_angle_deg)``: a direction drawn in a
+        ``by_radiance``, ``pilot``: see :meth:`ambient`. ``sun_dir(axis, half_angle_deg)``: a direction drawn in a
         sun's disk, at which its phase function is evaluated (None: the axis). A phase function that changes
         within the disk (the edge of a cone_phase lobe, a sharp hg) is then averaged over the sun as volpath
         sees it: at the axis alone, a sun of 3 degrees at the edge of a 15 degree lobe lit the pixels there
