@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .sweep import REF_NOISE as SWEEP_REF_NOISE, checked_datasets, draw_for
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 DEFAULT_SPP = (4, 16, 64)
@@ -57,9 +59,9 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("accurate", {"preset": "accurate"}, None),
 ]
 DEFAULT_LABEL = "default"
-#: the references' noise on the object: for configs that of the committed ones; for drawn scenes
-#: (``--sweep``), rendered here, that of ``volcone sweep``
-CONFIG_REF_NOISE, SWEEP_REF_NOISE = 0.02, 0.012
+#: the references' noise on the object for configs: that of the committed ones (for drawn scenes, ``--sweep``,
+#: rendered here: ``volcone sweep``'s, SWEEP_REF_NOISE)
+CONFIG_REF_NOISE = 0.02
 
 
 def _timed(scene, integ, spp, seed=0, compile_time=False):
@@ -458,8 +460,6 @@ def _cmd(args) -> int:
         raise ValueError("volcone bench: --skies without --sweep SEED; accepted: --skies with --sweep (the "
                          "configs say their own sky)")
     if args.sweep is not None:
-        from .sweep import checked_datasets, draw_for
-
         configs = [cfg for cfg, _ in draw_for(args.sweep, checked_datasets(args.configs), skies=args.skies)]
         if Path(out) == RESULTS:
             out = RESULTS.joinpath("bench_sweep", *(["skies"] if args.skies else []), f"seed{args.sweep}")

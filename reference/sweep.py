@@ -31,6 +31,10 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results" / "sweep"
 #: the largest optical depths across the box that a scene is scaled to (moderate density)
 DEPTHS = (25.0, 40.0, 60.0, 80.0)
+#: the references' relative noise on the object, rendered here (``volcone bench --sweep`` too)
+REF_NOISE = 0.012
+#: the kinds of draw beside the plain one, in the order of their result folders and command flags
+DRAW_FLAGS = ("wide", "bands", "lamps", "skies")
 MODELS = ("ao", "shadow", "both")
 
 
@@ -82,7 +86,7 @@ def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool 
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
     draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights, ``skies/`` for the
     sky images (nested in that order)."""
-    parts = [n for n, on in (("wide", wide), ("bands", bands), ("lamps", lamps), ("skies", skies)) if on]
+    parts = [n for n, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies)) if on]
     return RESULTS.joinpath(*parts, f"seed{seed}")
 
 
@@ -109,14 +113,12 @@ def draw_sky(rng: random.Random, up) -> dict:
     ``both`` model, the only one with a sky): the sun 5-75 degrees above the horizon about ``up``, at a random
     azimuth, with an irradiance of 0.25-2 x 4 pi on a plane facing it (bonsai_sky's 4 pi gives about 2.7x the
     sky's irradiance on the ground: from a hazy day to a clear one)."""
-    up = _unit(up)
-    helper = [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0]
-    dot = sum(a * b for a, b in zip(helper, up))
-    x = _unit([h - dot * u for h, u in zip(helper, up)])
-    y = [up[1] * x[2] - up[2] * x[1], up[2] * x[0] - up[0] * x[2], up[0] * x[1] - up[1] * x[0]]
+    from ..sky import sky_to_world
+
+    x, u, z = sky_to_world(up).T  # the sky's frame: up its local y
     el, az = math.radians(rng.uniform(5.0, 75.0)), rng.uniform(0.0, 2 * math.pi)
-    to_sun = [math.cos(el) * (math.cos(az) * a + math.sin(az) * b) + math.sin(el) * u for a, b, u in zip(x, y, up)]
-    return {"model": "both", "sky": "clear", "sun_direction": [-c for c in to_sun],
+    to_sun = math.cos(el) * (math.cos(az) * x - math.sin(az) * z) + math.sin(el) * u
+    return {"model": "both", "sky": "clear", "sun_direction": [-float(c) for c in to_sun],
             "sun_irradiance": 4 * math.pi * rng.uniform(0.25, 2.0)}
 
 
@@ -242,7 +244,7 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
             _drawn_tables(seed, order, wide, res, bands, lamps, skies) if ds in wanted]
 
 
-def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012, params=None, out=None,
+def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_NOISE, params=None, out=None,
           resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
@@ -261,15 +263,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
     drawn = draw_for(seed, datasets, wide, res, bands, lamps, skies)  # refuses bad draws before writing
     out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps, skies)
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {}}
-    if wide:
-        settings["wide"] = True
-    if bands:
-        settings["bands"] = True
-    if lamps:
-        settings["lamps"] = True
-    if skies:
-        settings["skies"] = True
+    settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {},
+                **{f: True for f, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies)) if on}}
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -318,9 +313,8 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=0.012
 def format_table(rows, settings) -> str:
     spps = [str(s) for s in settings["spp"]]
     wide = bool(settings.get("wide"))
-    cmd = (f"volcone sweep --seed {settings['seed']} --res {settings['res']}" + (" --wide" if wide else "")
-           + (" --bands" if settings.get("bands") else "") + (" --lamps" if settings.get("lamps") else "")
-           + (" --skies" if settings.get("skies") else ""))
+    cmd = (f"volcone sweep --seed {settings['seed']} --res {settings['res']}"
+           + "".join(f" --{f}" for f in DRAW_FLAGS if settings.get(f)))
     extra = ["film", "sampler", "floor", "background", "cone weight"] if wide else []
     head = (f"`{cmd}`: gaussian_cone (params {settings['params'] or 'default'}, "
             f"{'the drawn sampler' if wide else 'multijitter'}) on scenes drawn from seed {settings['seed']}, "
@@ -367,7 +361,7 @@ def add_parser(sub):
                    "(model both), the sun 5-75 degrees up, 0.25-2x 4 pi")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
-    add_results_options(s, None, 0.012, ", rendered here", what="scenes")
+    add_results_options(s, None, REF_NOISE, ", rendered here", what="scenes")
     s.set_defaults(func=_cmd)
 
 
@@ -383,6 +377,5 @@ def _cmd(args) -> int:
     rows = sweep(args.seed, datasets, args.res, tuple(args.spp), args.ref_noise, params, out,
                  resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps, skies=args.skies)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params, "wide": args.wide, "bands": args.bands, "lamps": args.lamps,
-                              "skies": args.skies}))
+                              "params": params, **{f: getattr(args, f) for f in DRAW_FLAGS}}))
     return 0
