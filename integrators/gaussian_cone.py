@@ -19,7 +19,13 @@ from .march import box_span, march_quantiles, march_steps
 from .medium import R2, opaque
 from .render_loop import render_stratified
 from .scene_lighting import UnsupportedSceneError
-from .surfaces import in_cone, surface_setup
+from .surfaces import in_cone, surface_setup, surface_shapes
+from .tuning import PILOT_PIXELS, Tuning, sphere_candidates, tune
+from .keys import content_key, plugin_key
+
+
+#: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0): a quarter of the cones
+DEFAULT_SPHERE_STRIDE = 4
 
 
 def points_per_sample(lighting) -> int:
@@ -138,7 +144,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - K, the most shading points per pixel sample with ``shading=sampled``: 1..256; a ray of opacity
          1 - T gets ceil(K (1 - T)) of them, at least one (a thin ray contributes little). 0: by what a
          point's lighting costs (:func:`points_per_sample`): 2 where it traces the sphere of cones, 4 where
-         it traces the ``cone_phase`` AO cone, 8 where it is lit by suns alone. (Default: 0; ``paper``,
+         it traces the ``cone_phase`` AO cone, 8 where it is lit by suns alone; where it traces the sphere of
+         cones and ``pilot_pixels`` is not 0, the pilot chooses between 2 and 4. (Default: 0; ``paper``,
          ``improved``, ``accurate``: 1)
      * - stratify
        - |bool|
@@ -190,7 +197,18 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - With ``shading=sampled``: trace 1/q of the cones of the sphere of cones at each shading point,
          drawn per pixel sample by ``ambient_selection``, each weighted by its inverse probability, the
          shading points of one sample taking successive subsets (unbiased against all ``sphere_cones``, at
-         1/q of their cost); 1 traces them all. (Default: 4; ``paper`` and ``improved``: 1)
+         1/q of their cost); 1 traces them all; 0 lets the pilot choose (``pilot_pixels``; 4 without it).
+         (Default: 0; ``paper`` and ``improved``: 1)
+     * - pilot_pixels
+       - |int|
+       - Where a scene traces the sphere of cones with ``shading=sampled`` and leaves ``sphere_stride`` or
+         ``shading_points`` at 0: before its first render (and again when the scene, the view or the film
+         changes) a pilot renders a grid of at most this many pixels of the film, twice with 8 spp, for each
+         of up to 5 settings (strides 4, 2, 1 at 2 points; 4 points with strides 8 and 4), and keeps the one
+         of lowest pixel variance x cost per sample (:mod:`~volcone.integrators.tuning`: reference-free, since
+         every setting is unbiased; the cost from a model, so that the choice and the image are the same in
+         every run). It costs about 5 x 16 samples per grid pixel, once; the choice and the measurements are
+         in :meth:`tuning_report` and Mitsuba's log. 0: no pilot. (Default: 4096)
      * - sphere_control
        - |bool|
        - With ``sphere_stride`` > 1: a control variate for the subsets, every sphere cone's coarse pilot
@@ -331,13 +349,61 @@ class GaussianConeIntegrator(VolconeIntegrator):
                                       subset=subset, sun_dir=sun_dir,
                                       by_radiance=self.options.ambient_selection == "radiance", pilot=pilot)
 
+    def stratified_positions(self, sensor) -> bool:
+        """Whether :meth:`render` stratifies the pixel positions itself (the ``independent`` sampler with
+        ``stratify``)."""
+        return self.options.stratify and sensor.sampler().class_name() == "IndependentSampler"
+
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's
-        sample positions are stratified (:func:`~.render_loop.render_stratified`)."""
+        sample positions are stratified (:func:`~.render_loop.render_stratified`). Where the scene leaves
+        the sampling of its lighting to the pilot, the pilot runs first (once per scene and view:
+        :meth:`tuned`)."""
         s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        if self.options.stratify and s.sampler().class_name() == "IndependentSampler":
+        self.tuned(scene, s)
+        if self.stratified_positions(s):
             return render_stratified(self, scene, s, seed, spp, develop, evaluate)
         return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
+
+    def fixed_tuning(self, lighting) -> Tuning:
+        """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
+        ``shading_points`` (0: :func:`points_per_sample`)."""
+        o = self.options
+        return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE, o.shading_points or points_per_sample(lighting))
+
+    def tuning_candidates(self, lighting) -> list[Tuning]:
+        """What the pilot compares for this scene (:func:`~.tuning.sphere_candidates`), or [] where it does
+        not run: ``pilot_pixels`` 0, nothing left free (``sphere_stride`` and ``shading_points`` both set),
+        no sphere of cones, or a sampling the options do not draw per sample (``shading=steps``,
+        ``light_cache``, ``emission_absorption``)."""
+        o = self.options
+        if (not o.pilot_pixels or o.shading != "sampled" or o.light_cache or o.emission_absorption
+                or not lighting.traces_sphere or (o.sphere_stride and o.shading_points)):
+            return []
+        return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points)
+
+    def tuned(self, scene, sensor) -> Tuning:
+        """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice
+        (:func:`~.tuning.tune`, cached on the scene's content, the view and the film) where
+        :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`. Also what :meth:`sample` uses next."""
+        b = prepare(self, scene)
+        candidates = self.tuning_candidates(b.lighting)
+        if not candidates:
+            self.forget("tuning")
+            return self.fixed_tuning(b.lighting)
+        lt = b.lighting
+        key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()),
+                          *[plugin_key(e) for e in scene.emitters()], plugin_key(sensor, describe=False),
+                          tuple(sensor.film().crop_size()), tuple(sensor.film().crop_offset()),
+                          sensor.sampler().class_name(),
+                          *[plugin_key(x) for x in surface_shapes(scene, self.plugin)])
+        return self.cached("tuning", key, lambda: tune(self, scene, sensor, candidates, self.options.sphere_cones,
+                                                self.options.pilot_pixels))["chosen"]
+
+    def tuning_report(self) -> dict | None:
+        """The last pilot's measurements and choice (:func:`~.tuning.tune`), or None where none ran for the
+        last render's scene."""
+        return self.precomputed("tuning", None)
 
     def subset_uniform(self, sampler, active, q: int, strata=None, dim: int = 1):
         """The uniform sample in [0, 1) that draws a subset of 1/q of the cones (a dimension of the sampler's
@@ -358,14 +424,19 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return u
         return strata.uniform_2d(u, dim)
 
-    def sample(self, scene, sampler, ray, medium=None, active=True, strata=None):
+    def sample(self, scene, sampler, ray, medium=None, active=True, strata=None, tuning=None):
         """Mitsuba's ``sample``; ``strata`` (:class:`~.render_loop.PixelStrata`, from :meth:`render` under the
         ``independent`` sampler, with ``stratify``) stratifies the integrator's own dimensions over each
         pixel's samples: the quantile offset, the subsets of ambient cones, the cones' and the sky's 2D
-        samples."""
+        samples. ``tuning`` (a :class:`~.tuning.Tuning`, the pilot's candidate) overrides the sampling of
+        the lighting that :meth:`tuned` chose for the last render."""
         o = self.options
         strata = strata if o.stratify else None
         b = prepare(self, scene)
+        if tuning is None:
+            report = self.tuning_report()
+            tuning = report["chosen"] if report is not None else self.fixed_tuning(b.lighting)
+        stride = tuning.sphere_stride
         surf = surface_setup(self, scene, b)  # None without surfaces: the volume-only kernel is unchanged
         ray = mi.Ray3f(ray)
         if surf is not None:
@@ -380,20 +451,20 @@ class GaussianConeIntegrator(VolconeIntegrator):
             if strata is not None:
                 xi = strata.by_index(xi)
             u0 = self.sample_2d(sampler, active, strata, 3) if o.cone_sampling else None
-            u_sub = self.subset_uniform(sampler, active, o.sphere_stride, strata, 1)
+            u_sub = self.subset_uniform(sampler, active, stride, strata, 1)
 
             def lit_at(p, wi, lit, k):
                 u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
                 # the points of one pixel sample take successive subsets of the sphere of cones
                 sub = None
                 if u_sub is not None:
-                    v = u_sub + mi.Float(k) * opaque(1.0 / o.sphere_stride)
-                    sub = (v - dr.floor(v), o.sphere_stride)
+                    v = u_sub + mi.Float(k) * opaque(1.0 / stride)
+                    sub = (v - dr.floor(v), stride)
                 return self.inscattered(b, p, wi, lit, u, surf, sub)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
             L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at,
-                                   n_points=o.shading_points or points_per_sample(b.lighting),
+                                   n_points=tuning.shading_points,
                                    step=b.step, termination=o.termination, kappa=kappa, occ=b.occ,
                                    majorant_step=o.majorant_step or None)
         else:

@@ -20,7 +20,7 @@ class GaussianConeOptions:
     shadow_distance: float = -1.0
     shadow_min_angle: float = 0.1
     sphere_cones: int = 8
-    sphere_stride: int = 4
+    sphere_stride: int = 0
     ambient_selection: str = "radiance"
     sphere_control: bool = False
     sphere_visibility: str = "sub_cone"
@@ -54,6 +54,7 @@ class GaussianConeOptions:
     shading_points: int = 0
     stratify: bool = True
     empty_space_block: int = 8
+    pilot_pixels: int = 4096
     majorant_step: float = 0.1
     # object space, the benchmark floor, the background
     light_cache: int = 0
@@ -103,7 +104,9 @@ PRESETS = {
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
     # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
-    #     error^2 x time on the configs with both lobes, 3-4x with surfaces), the sky cones at r_c = 16
+    #     error^2 x time on the configs with both lobes, 3-4x with surfaces; the sphere's stride and the
+    #     points per sample now chosen per scene by a pilot, sphere_stride 0 and pilot_pixels, tuning.py:
+    #     0.40-0.95x the error^2 x time of the fixed 4 and 2 on 25 of 27 scenes), the sky cones at r_c = 16
     #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
     #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
     #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary
@@ -133,7 +136,7 @@ _READERS = {
     "shadow_distance": ("float", dict(hi=1e30)),
     "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
     "sphere_cones": ("int", dict(lo=2, hi=64)),
-    "sphere_stride": ("int", dict(lo=1, hi=64)),
+    "sphere_stride": ("int", dict(lo=0, hi=64)),
     "ambient_selection": ("choice", dict(allowed=("radiance", "weight"))),
     "sphere_control": ("bool", {}),
     "sphere_visibility": ("choice", dict(allowed=("cone", "sub_cone"))),
@@ -164,6 +167,7 @@ _READERS = {
     "shading_points": ("int", dict(lo=0, hi=256)),
     "stratify": ("bool", {}),
     "empty_space_block": ("int", dict(lo=0, hi=256)),
+    "pilot_pixels": ("int", dict(lo=0, hi=1 << 20)),
     "majorant_step": ("float", dict(lo=0.0, hi=4.0)),
     "light_cache": ("int", dict(lo=0, hi=1024)),
     "emission_absorption": ("bool", {}),

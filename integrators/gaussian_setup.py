@@ -55,6 +55,7 @@ class GaussianConeSetup:
     occ: Occupancy | None
     tables: DeviceTables
     step: float  # primary step (world)
+    key: str = ""  # the content key of the medium, the options and the cones' tables
     cache: LightCache | None = None
     cached_suns: list = field(default_factory=list)  # sun indices whose shadow the cache holds, in order
 
@@ -78,7 +79,7 @@ def wanted_cones(lighting: Lighting, o: GaussianConeOptions) -> list:
         out.append(("ao", lob.cone_half_angle_deg, ao_split(o.split, lob.cone_half_angle_deg), lighting.L_ao))
     if lighting.traces_sphere:
         out.append(("sphere", lob.sphere_half_angle_deg, 3, lighting.L_ao))
-        if o.sphere_control and o.sphere_stride > 1:
+        if o.sphere_control and o.sphere_stride != 1:  # 0: the pilot's choice, 1 or more
             out.append((PILOT, lob.sphere_half_angle_deg, 1, lighting.L_ao))
     if lighting.traces_suns:
         for i, s in enumerate(lighting.suns):
@@ -125,7 +126,7 @@ def prepare(integ, scene) -> GaussianConeSetup:
         return t.upload()
 
     tables = integ.cached("tables", table_key, build_tables)
-    setup = GaussianConeSetup(lighting, pyr, occ, tables, o.step_size * voxel)
+    setup = GaussianConeSetup(lighting, pyr, occ, tables, o.step_size * voxel, table_key)
     if o.light_cache and not o.emission_absorption:
         _light_caches(integ, scene, setup, table_key)
     return setup

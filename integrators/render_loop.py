@@ -95,6 +95,17 @@ def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.
                        (mi.Float(row) + u.y) * dr.opaque(mi.Float, 1.0 / n))
 
 
+def sensor_ray(sensor, sampler, uv: mi.Point2f):
+    """(ray, weight): ``sensor``'s ray differential through film position ``uv`` (in [0, 1]^2 over the crop
+    window), its aperture, time and wavelength drawn from ``sampler`` as Mitsuba's render loop draws them."""
+    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+    time = mi.Float(sensor.shutter_open())
+    if sensor.shutter_open_time() > 0:
+        time += sampler.next_1d() * sensor.shutter_open_time()
+    wavelength = sampler.next_1d() if mi.is_spectral else mi.Float(0)
+    return sensor.sample_ray_differential(time, wavelength, uv, aperture)
+
+
 def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: int = 0,
                       develop: bool = True, evaluate: bool = True, jitter: bool = True):
     """Render ``scene`` with ``integrator.sample`` as Mitsuba's ``render`` does in one pass, the positions
@@ -132,12 +143,7 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     pos_f = mi.Vector2f(pos) + (jittered_offsets(pixel, s, spp, seed, u) if jitter else u)
     scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
     offset = -mi.ScalarVector2f(film.crop_offset()) * scale
-    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
-    time = mi.Float(sensor.shutter_open())
-    if sensor.shutter_open_time() > 0:
-        time += sampler.next_1d() * sensor.shutter_open_time()
-    wavelength = sampler.next_1d() if mi.is_spectral else mi.Float(0)
-    ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
+    ray, weight = sensor_ray(sensor, sampler, dr.fma(pos_f, scale, offset))
     ray.scale_differential(dr.rsqrt(mi.Float(spp)))
 
     L, valid, aovs = integrator.sample(scene, sampler, ray, sensor.get_medium(), mi.Bool(True),
@@ -163,5 +169,5 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     return image
 
 
-__all__ = ["MAX_WAVEFRONT", "PixelStrata", "jittered_offsets", "permuted", "render_stratified", "strata_grid",
-           "units_mod"]
+__all__ = ["MAX_WAVEFRONT", "PixelStrata", "jittered_offsets", "permuted", "render_stratified", "sensor_ray",
+           "strata_grid", "units_mod"]

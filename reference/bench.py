@@ -52,6 +52,7 @@ ABLATIONS = [  # (label, gaussian_cone parameters, sampler or None for the confi
     ("object space 128", {"light_cache": 128}, None),
     ("not stratified", {"stratify": False}, "independent"),
     ("every sphere and sky cone", {"sphere_stride": 1, "sky_stride": 1}, None),
+    ("no pilot (sphere_stride 4, points by the lighting's cost)", {"pilot_pixels": 0}, None),
     ("Gaussians 2.5 sigma apart (the paper's)", {"sample_spacing": 2.5}, None),
     # where the lighting's time goes (biased: the cones' time is the difference to the default)
     ("no occlusion cones (occlusion_distance 0, 2 points)", {"occlusion_distance": 0.0, "shading_points": 2}, None),
@@ -223,6 +224,9 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
                "us_per_sample": warm.cpu_seconds / (res * res * spp) * 1e6,
                "cost_over_ea": (warm.cpu_seconds / spp) / (out["ea"]["cpu_s"] / mid),
                "precompute_bytes": integ.precompute_bytes()}
+        report = integ.tuning_report() if hasattr(integ, "tuning_report") else None
+        row["tuning"] = None if report is None else report["chosen"].label()  # the pilot's, once per scene
+        row["pilot_s"] = None if report is None else report["seconds"]
         for est, u in out["unbiased"].items():
             t_eq = equal_error_time((u["s2"], u["cpu_per_spp"]), e_obj)
             row[f"speedup_{est}"] = t_eq / max(warm.cpu_seconds, 1e-9)
@@ -308,6 +312,14 @@ def _x(v, fmt="{:.0f}"):
     return "-" if v is None or not math.isfinite(v) else fmt.format(v)
 
 
+def _tuning_cell(v) -> str:
+    """The pilot's choice of a row (``sphere_stride=q, shading_points=n`` as ``q / n``) and its seconds."""
+    if not v.get("tuning"):
+        return "-"
+    q, n = (part.split("=")[1] for part in v["tuning"].split(", "))
+    return f"stride {q}, {n} points ({v['pilot_s']:.1f} s)"
+
+
 def format_summary(rows, settings) -> str:
     s = settings
     ests = list(UNBIASED)
@@ -334,15 +346,16 @@ def format_summary(rows, settings) -> str:
                      f" | {_x(r['ea']['us_per_sample'] / vp if vp else None, '{:.2f}')} | "
                      f"{_x(mid[0]['cost_over_ea'] if mid else None, '{:.2f}')} |")
     lines += ["", "| config | variant | spp | sampler | error (object) | error (image) | CPU (s) | wall (s) | first (s) "
-              "| us / sample | x EA | " + " | ".join(f"speedup vs {e}" for e in ests) + " | precompute MB |",
-              "|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(ests) + "---|"]
+              "| us / sample | x EA | " + " | ".join(f"speedup vs {e}" for e in ests) + " | precompute MB | pilot's choice "
+              "(its wall s, in first) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(ests) + "---|---|"]
     for r in rows:
         for v in r["variants"]:
             lines.append(f"| {r['config']} | {v['label']} | {v['spp']} | {v['sampler']} | {v['rel_rmse']:.3f} | "
                          f"{v['rel_rmse_image']:.3f} | {v['cpu_s']:.2f} | {v['wall_s']:.2f} | {v['first_s']:.2f} | "
                          f"{v['us_per_sample']:.2f} | {v['cost_over_ea']:.2f} | " +
                          " | ".join(_x(v.get(f"speedup_{e}"), "{:.1f}") for e in ests) +
-                         f" | {v['precompute_bytes'] / 2**20:.1f} |")
+                         f" | {v['precompute_bytes'] / 2**20:.1f} | {_tuning_cell(v)} |")
     refused = [(r["config"], x) for r in rows for x in r.get("refused", [])]
     if refused:
         lines += [""] + [f"Refused by the scene, not measured: {c} {x['label']} ({x['reason']})" for c, x in refused]

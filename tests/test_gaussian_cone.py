@@ -221,14 +221,16 @@ def test_sampled_slab_exact_at_any_half_angle(split):
 
 @pytest.mark.parametrize("config,points", [("engine", 8), ("vis_male", 4), ("bonsai", 2)])
 def test_shading_points_by_the_lighting(config, points):
-    """shading_points 0 (the default) is 2 where a point traces the sphere of cones (bonsai: isotropic under
-    a sky), 4 where it traces the cone_phase AO cone (vis_male), 8 where suns alone light it (engine): the
-    same image as the explicit count, and another than the neighbouring counts."""
+    """shading_points 0 (the default) without the pilot is 2 where a point traces the sphere of cones (bonsai:
+    isotropic under a sky), 4 where it traces the cone_phase AO cone (vis_male), 8 where suns alone light it
+    (engine): the same image as the explicit count, and another than the neighbouring counts."""
     scene = config_scene(config, volume={"downsample": 8})
-    auto = render_with("gaussian_cone", scene, seed=5)
-    np.testing.assert_array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=points))
+    auto = render_with("gaussian_cone", scene, seed=5, pilot_pixels=0)
+    np.testing.assert_array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=points,
+                                                    pilot_pixels=0))
     for other in (points // 2, points * 2):
-        assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=other))
+        assert not np.array_equal(auto, render_with("gaussian_cone", scene, seed=5, shading_points=other,
+                                                    pilot_pixels=0))
 
 
 def test_sample_spacing_reaches_the_cones_and_the_paper_keeps_its_own():

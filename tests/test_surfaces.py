@@ -241,8 +241,8 @@ def test_sky_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
         return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)[..., 0]
                          for s in range(4)])
 
-    every, sky, uniform = runs(sky_stride=1, sphere_stride=1), runs(sphere_stride=1), \
-        runs(sphere_stride=1, ambient_selection="weight")
+    every, sky, uniform = runs(sky_stride=1, sphere_stride=1, shading_points=2), \
+        runs(sphere_stride=1, shading_points=2), runs(sphere_stride=1, shading_points=2, ambient_selection="weight")
     assert abs(sky[:, floor].mean() / every[:, floor].mean() - 1) < 0.01
     ratio = sky.var(0, ddof=1)[floor].mean() / uniform.var(0, ddof=1)[floor].mean()
     print(f"floor's pixel variance, sky cones chosen by the sky / uniformly: {ratio:.3f}")

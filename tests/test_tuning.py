@@ -1,0 +1,134 @@
+"""The pilot that chooses gaussian_cone's sampling of its lighting per scene (integrators/tuning.py)."""
+import numpy as np
+import pytest
+
+from helpers import config_scene, render_with
+
+
+def test_the_default_is_kept_unless_a_candidate_is_clearly_cheaper_at_its_noise():
+    from volcone.integrators.tuning import MARGIN, choose
+
+    def m(v, c):
+        return {"variance": v, "cost": c}
+
+    assert choose([m(1.0, 1.0), m(0.5, 2.1), m(0.9, 1.0)]) == 0  # 1.05 and 0.9 x: within the margin
+    assert choose([m(1.0, 1.0), m(0.2, 2.7), m(0.5, 1.2)]) == 1  # 0.54 x
+    assert choose([m(1.0, 1.0), m(0.99 * MARGIN, 1.0)]) == 1
+    assert choose([m(1.0, 1.0), m(float("inf"), 1.0)]) == 0
+
+
+def test_the_pilot_grid_spreads_over_the_film_within_its_pixels():
+    from volcone.integrators.tuning import pilot_grid
+
+    assert pilot_grid((48, 32), 4096) == (1, 48, 32)  # a small film: every pixel
+    for size in ((128, 128), (512, 384), (1000, 3), (4096, 4096)):
+        k, nx, ny = pilot_grid(size, 4096)
+        assert nx * ny <= 4096 and nx == -(-size[0] // k) and ny == -(-size[1] // k)
+        assert pilot_grid(size, 4096)[0] == 1 or -(-size[0] // (k - 1)) * -(-size[1] // (k - 1)) > 4096
+
+
+def test_the_candidates_vary_only_what_the_scene_leaves_free():
+    from volcone.integrators.tuning import Tuning, sphere_candidates
+
+    d = Tuning(4, 2)
+    both = sphere_candidates(d, True, True)
+    assert both[0] == d and len(set(both)) == len(both) == 5
+    assert {c.sphere_stride for c in both} == {1, 2, 4, 8} and {c.shading_points for c in both} == {2, 4}
+    assert sphere_candidates(Tuning(2, 2), False, True) == [Tuning(2, 2), Tuning(2, 4)]
+    assert sphere_candidates(Tuning(4, 3), True, False) == [Tuning(4, 3), Tuning(2, 3), Tuning(1, 3)]
+
+
+@pytest.fixture(scope="module")
+def sky_scene():
+    """bonsai_sky (a sky image with its sun), downsampled: a scene that traces the sphere of cones."""
+    return config_scene("bonsai_sky", res=24, volume={"downsample": 8})
+
+
+@pytest.mark.parametrize("sampler", ["multijitter", "independent"])
+def test_a_pilot_pass_estimates_the_rendered_pixels(sampler):
+    """The pilot's pixels are the film's: the mean of its passes over 4 seeds at the grid's pixels (every
+    2nd of a 24 x 24 film, sample positions drawn as the render draws them) agrees with the film's pixels
+    (box filter) rendered with the same settings, within 4 standard deviations on all but 2 % of them and
+    0.5 % in the mean."""
+    import mitsuba as mi
+
+    from volcone.integrators.tuning import Tuning, pilot_grid, pilot_pass
+
+    scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8}, camera={"sampler": sampler})
+    sensor = scene.sensors()[0]
+    assert "Box" in str(sensor.film().rfilter())
+    integ = mi.load_dict({"type": "gaussian_cone", "pilot_pixels": 0, "hide_emitters": True})
+    fixed = Tuning(4, 2)
+    assert integ.tuned(scene, sensor) == fixed  # pilot_pixels 0: the fixed defaults, no pilot
+    grid = pilot_grid(sensor.film().crop_size(), 144)
+    k, nx, ny = grid
+    assert (k, nx, ny) == (2, 12, 12)
+    stratified = integ.stratified_positions(sensor)
+    assert stratified == (sampler == "independent")
+    passes = np.stack([pilot_pass(integ, scene, sensor, grid, 16, s, fixed, stratified) for s in (11, 12, 13, 14)])
+    films = np.stack([render_with(integ, scene, spp=16, seed=s)[k // 2::k, k // 2::k] for s in (1, 2, 3, 4)])
+    a, b = passes.mean(0), films.mean(0)
+    assert abs(a.mean() / b.mean() - 1) < 0.005, (a.mean(), b.mean())
+    sd = np.sqrt((passes.var(0, ddof=1) + films.var(0, ddof=1)) / 4) + 1e-6 * b.max()
+    assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
+
+
+def test_the_pilots_variance_is_the_renders(sky_scene):
+    """The pilot's variance of a pixel's 8-sample mean, from the difference of two passes, is that of the
+    rendered image's pixels at 8 spp (their variance over 6 seeds, at the grid's pixels): within 25 %."""
+    import mitsuba as mi
+
+    from volcone.integrators.tuning import Tuning, measure, pilot_grid
+
+    sensor = sky_scene.sensors()[0]
+    integ = mi.load_dict({"type": "gaussian_cone", "pilot_pixels": 0, "hide_emitters": True})
+    grid = pilot_grid(sensor.film().crop_size(), 4096)
+    pilot = measure(integ, sky_scene, sensor, Tuning(4, 2), grid, False, 8)
+    films = np.stack([render_with(integ, sky_scene, spp=8, seed=s) for s in range(1, 7)])
+    rendered = float(films.var(0, ddof=1).mean())
+    print(f"pilot variance {pilot['variance']:.3g}, rendered {rendered:.3g}")
+    assert 0.75 < pilot["variance"] / rendered < 1.25
+
+
+def test_the_pilot_runs_once_per_scene_and_view(sky_scene):
+    """The pilot runs before the first render, not again for other spp or seeds, again when the camera
+    moves; its choice is among its candidates, reported with their measurements; scenes without a sphere
+    of cones, and options that leave nothing free, run none."""
+    import mitsuba as mi
+
+    from volcone.integrators.tuning import sphere_candidates
+
+    integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True})
+    render_with(integ, sky_scene, spp=4, seed=1)
+    render_with(integ, sky_scene, spp=16, seed=2)
+    assert integ.builds["tuning"] == 1
+    report = integ.tuning_report()
+    candidates = sphere_candidates(integ.fixed_tuning(integ_lighting(integ, sky_scene)), True, True)
+    assert report["chosen"] in candidates
+    assert [m["tuning"] for m in report["measured"]] == [c.label() for c in candidates]
+    assert all(m["variance"] > 0 and m["cost"] > 0 for m in report["measured"])
+
+    params = mi.traverse(sky_scene.sensors()[0])
+    old = mi.Transform4f(params["to_world"])
+    try:
+        params["to_world"] = mi.Transform4f().translate([1.0, 0.0, 0.0]) @ old
+        params.update()
+        render_with(integ, sky_scene, spp=4, seed=1)
+        assert integ.builds["tuning"] == 2
+    finally:
+        params["to_world"] = old
+        params.update()
+
+    fixed = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True, "sphere_stride": 2,
+                          "shading_points": 2})
+    render_with(fixed, sky_scene, spp=4)
+    assert fixed.tuning_report() is None and "tuning" not in fixed.builds
+    ao = mi.load_dict({"type": "gaussian_cone"})
+    render_with(ao, config_scene("vis_male_moderate", res=16, volume={"downsample": 8}), spp=4)
+    assert ao.tuning_report() is None and "tuning" not in ao.builds
+
+
+def integ_lighting(integ, scene):
+    from volcone.integrators.gaussian_setup import prepare
+
+    return prepare(integ, scene).lighting
