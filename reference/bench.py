@@ -136,8 +136,20 @@ def _plan(spp_list, ablations, samplers=SAMPLERS, config_sampler="multijitter"):
             rows += [(DEFAULT_LABEL, {}, n, smp) for n in counts(smp)]
     mid = spp_list[len(spp_list) // 2]
     rows.append(("paper", {"preset": "paper"}, mid, None))
-    rows += [(label, p, mid, smp) for label, p, smp in (ABLATIONS if ablations else [])]
+    rows += [(label, p, mid, smp) for label, p, smp in selected_ablations(ablations)]
     return rows
+
+
+def selected_ablations(ablations) -> list:
+    """The :data:`ABLATIONS` a run renders: all (``True``), none (``False``, ``None``), or those whose label
+    holds one of the strings in ``ablations`` (a ValueError naming the labels where none does)."""
+    if isinstance(ablations, bool) or ablations is None:
+        return list(ABLATIONS) if ablations else []
+    picked = [a for a in ABLATIONS if any(t in a[0] for t in ablations)]
+    if not picked:
+        raise ValueError(f"volcone bench: --ablations {list(ablations)} matches no ablation; accepted: parts of "
+                         f"{[a[0] for a in ABLATIONS]}")
+    return picked
 
 
 def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True,
@@ -287,7 +299,10 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
     samplers = tuple(dict.fromkeys(SAMPLERS + tuple(samplers)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise, "ablations": bool(ablations),
+    selected_ablations(ablations)  # refused before any render
+    settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise,
+                "ablations": ablations if isinstance(ablations, bool) else
+                [a[0] for a in selected_ablations(ablations)],
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
     if samplers != SAMPLERS:  # the files of runs without extra samplers stay valid
         settings["samplers"] = list(samplers)
@@ -449,7 +464,9 @@ def add_parser(sub):
     add_resolution(s, default=256, square=True)
     s.add_argument("--spp", type=positive_int, nargs="+", default=list(DEFAULT_SPP),
                    help="gaussian_cone's spp (default 4 16 64)")
-    s.add_argument("--ablations", action="store_true", help="also the knobs of the default preset")
+    s.add_argument("--ablations", nargs="*", metavar="LABEL", default=None,
+                   help="also the knobs of the default preset: all, or those whose label holds one of the "
+                        "LABELs (e.g. --ablations 'no pilot')")
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
@@ -477,7 +494,8 @@ def _cmd(args) -> int:
         if Path(out) == RESULTS:
             out = RESULTS.joinpath("bench_sweep", *(["skies"] if args.skies else []), f"seed{args.sweep}")
     _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),
-                ref_noise=ref_noise, ablations=args.ablations, out=out, resume=not args.fresh,
+                ref_noise=ref_noise, ablations=args.ablations == [] or (args.ablations or False), out=out,
+                resume=not args.fresh,
                 samplers=tuple(args.samplers))
     print(md)
     return 0

@@ -132,6 +132,17 @@ def test_an_ablation_the_scene_refuses_is_listed_not_fatal(tmp_path, monkeypatch
     assert "Refused by the scene, not measured" in md and "bad cache" in md
 
 
+def test_ablations_are_chosen_by_a_part_of_their_label():
+    """``--ablations`` alone: all of them; with labels: those whose label holds one; a label that matches
+    none is refused, naming the labels."""
+    assert bench.selected_ablations(True) == bench.ABLATIONS and bench.selected_ablations(None) == []
+    picked = bench.selected_ablations(["no pilot", "split 7"])
+    assert [a[0] for a in picked] == [a[0] for a in bench.ABLATIONS if "no pilot" in a[0] or a[0] == "split 7"]
+    assert picked[0][1] == {"pilot_pixels": 0} or picked[1][1] == {"pilot_pixels": 0}
+    with pytest.raises(ValueError, match="no ablation.*accepted.*split 7"):
+        bench.selected_ablations(["nothing like it"])
+
+
 def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
     from test_bad_input import SMALL_TOML
 
