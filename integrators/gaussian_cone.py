@@ -15,13 +15,13 @@ from .base import VolconeIntegrator
 from .cone_kernels import cone_transmittance
 from .gaussian_options import PRESETS, read_options
 from .gaussian_setup import PILOT, GaussianConeSetup, prepare
+from .keys import content_key, plugin_key
 from .march import box_span, march_quantiles, march_steps
 from .medium import R2, opaque
 from .render_loop import render_stratified
 from .scene_lighting import UnsupportedSceneError
 from .surfaces import in_cone, surface_setup, surface_shapes
-from .tuning import PILOT_PIXELS, Tuning, sphere_candidates, tune
-from .keys import content_key, plugin_key
+from .tuning import Tuning, sphere_candidates, tune
 
 
 #: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0): a quarter of the cones
@@ -202,9 +202,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - pilot_pixels
        - |int|
        - Where a scene traces the sphere of cones with ``shading=sampled`` and leaves ``sphere_stride`` or
-         ``shading_points`` at 0: before its first render (and again when the scene, the view or the film
-         changes) a pilot renders a grid of at most this many pixels of the film, twice with 8 spp, for each
-         of up to 5 settings (strides 4, 2, 1 at 2 points; 4 points with strides 8 and 4), and keeps the one
+         ``shading_points`` at 0: before its first render (and again when its medium, emitters, surfaces
+         or sampler kind change; a moved camera keeps the choice) a pilot renders a grid of at most this
+         many pixels of the film, twice with 8 spp, for each of up to 5 settings (strides 4, 2, 1 at 2
+         points; 4 points with strides 8 and 4), and keeps the one
          of lowest pixel variance x cost per sample (:mod:`~volcone.integrators.tuning`: reference-free, since
          every setting is unbiased; the cost from a model, so that the choice and the image are the same in
          every run). It costs about 5 x 16 samples per grid pixel, once; the choice and the measurements are
@@ -357,8 +358,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         """Mitsuba's render, except under the ``independent`` sampler with ``stratify``: then each pixel's
         sample positions are stratified (:func:`~.render_loop.render_stratified`). Where the scene leaves
-        the sampling of its lighting to the pilot, the pilot runs first (once per scene and view:
-        :meth:`tuned`)."""
+        the sampling of its lighting to the pilot, the pilot runs first (once per scene: :meth:`tuned`)."""
         s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.tuned(scene, s)
         if self.stratified_positions(s):
@@ -384,21 +384,24 @@ class GaussianConeIntegrator(VolconeIntegrator):
 
     def tuned(self, scene, sensor) -> Tuning:
         """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice
-        (:func:`~.tuning.tune`, cached on the scene's content, the view and the film) where
-        :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`. Also what :meth:`sample` uses next."""
+        (:func:`~.tuning.tune` through ``sensor``, cached on the content of the medium, the emitters, the
+        surfaces, the options and whether the pixel positions are stratified, so that a moved camera or
+        another film keeps it) where :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`. Also what
+        :meth:`sample` uses next."""
         b = prepare(self, scene)
         candidates = self.tuning_candidates(b.lighting)
         if not candidates:
             self.forget("tuning")
             return self.fixed_tuning(b.lighting)
         lt = b.lighting
+        # not the view: the choice follows the volume and its lighting, and a moving camera keeps it
         key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()),
-                          *[plugin_key(e) for e in scene.emitters()], plugin_key(sensor, describe=False),
-                          tuple(sensor.film().crop_size()), tuple(sensor.film().crop_offset()),
-                          sensor.sampler().class_name(),
+                          *[plugin_key(e) for e in scene.emitters()], self.stratified_positions(sensor),
                           *[plugin_key(x) for x in surface_shapes(scene, self.plugin)])
-        return self.cached("tuning", key, lambda: tune(self, scene, sensor, candidates, self.options.sphere_cones,
-                                                self.options.pilot_pixels))["chosen"]
+        o = self.options
+        report = self.cached("tuning", key, lambda: tune(self, scene, sensor, candidates, o.sphere_cones,
+                                                         o.pilot_pixels))
+        return report["chosen"]
 
     def tuning_report(self) -> dict | None:
         """The last pilot's measurements and choice (:func:`~.tuning.tune`), or None where none ran for the

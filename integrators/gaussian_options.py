@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 from .base import Params
+from .tuning import PILOT_PIXELS
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class GaussianConeOptions:
     shading_points: int = 0
     stratify: bool = True
     empty_space_block: int = 8
-    pilot_pixels: int = 4096
+    pilot_pixels: int = PILOT_PIXELS
     majorant_step: float = 0.1
     # object space, the benchmark floor, the background
     light_cache: int = 0
@@ -106,7 +107,7 @@ PRESETS = {
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces; the sphere's stride and the
     #     points per sample now chosen per scene by a pilot, sphere_stride 0 and pilot_pixels, tuning.py:
-    #     0.40-0.95x the error^2 x time of the fixed 4 and 2 on 25 of 27 scenes), the sky cones at r_c = 16
+    #     0.40-0.95x the error^2 x time of the fixed 4 and 2 on 23 of 27 scenes), the sky cones at r_c = 16
     #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
     #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
     #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary

@@ -26,15 +26,12 @@ def _parameter_values(v):
     return repr(v) if a.dtype == object else a
 
 
-def plugin_key(obj, describe: bool = True) -> str:
+def plugin_key(obj) -> str:
     """Content key of a Mitsuba object (a phase function, an emitter, a shape): its description and the
-    values of every traversable parameter (never its id, which Python may reuse). ``describe=False``: its
-    class and parameters alone (a sensor's description names its sampler's sample count, which every
-    ``mi.render(spp=...)`` sets)."""
+    values of every traversable parameter (never its id, which Python may reuse)."""
     params = mi.traverse(obj)
     keys = sorted(params.keys())
-    return content_key(str(obj) if describe else obj.class_name(), keys,
-                       *[_parameter_values(params[k]) for k in keys])
+    return content_key(str(obj), keys, *[_parameter_values(params[k]) for k in keys])
 
 
 __all__ = ["content_key", "plugin_key"]

@@ -90,10 +90,10 @@ def test_the_pilots_variance_is_the_renders(sky_scene):
     assert 0.75 < pilot["variance"] / rendered < 1.25
 
 
-def test_the_pilot_runs_once_per_scene_and_view(sky_scene):
-    """The pilot runs before the first render, not again for other spp or seeds, again when the camera
-    moves; its choice is among its candidates, reported with their measurements; scenes without a sphere
-    of cones, and options that leave nothing free, run none."""
+def test_the_pilot_runs_once_per_scene(sky_scene):
+    """The pilot runs before the first render, not again for other spp or seeds or a moved camera, again
+    when the lighting changes; its choice is among its candidates, reported with their measurements; scenes
+    without a sphere of cones, and options that leave nothing free, run none."""
     import mitsuba as mi
 
     from volcone.integrators.tuning import sphere_candidates
@@ -110,14 +110,22 @@ def test_the_pilot_runs_once_per_scene_and_view(sky_scene):
 
     params = mi.traverse(sky_scene.sensors()[0])
     old = mi.Transform4f(params["to_world"])
+    env = mi.traverse(sky_scene.emitters()[0])
+    scale = float(env["scale"][0]) if hasattr(env["scale"], "__len__") else float(env["scale"])
     try:
         params["to_world"] = mi.Transform4f().translate([1.0, 0.0, 0.0]) @ old
         params.update()
+        render_with(integ, sky_scene, spp=4, seed=1)
+        assert integ.builds["tuning"] == 1
+        env["scale"] = 2 * scale
+        env.update()
         render_with(integ, sky_scene, spp=4, seed=1)
         assert integ.builds["tuning"] == 2
     finally:
         params["to_world"] = old
         params.update()
+        env["scale"] = scale
+        env.update()
 
     fixed = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True, "sphere_stride": 2,
                           "shading_points": 2})
