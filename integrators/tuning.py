@@ -35,11 +35,11 @@ MARGIN = 0.9
 #: the cost model's time per pixel sample in units of one sphere cone's: a fixed part (the primary march,
 #: the ray, the film) and a part per shading point (its other cones, the phase function, its step), fitted to
 #: the medians of the CPU time per sample measured here (LLVM, 2 cores) on five scenes with a sphere of cones
-#: and 12 settings (README, table of ideas): the ratios to the default's 1.36 (stride 2), 2.07 (1),
-#: 1.24 (4 points, stride 8), 1.64 (4 points, stride 4), which the model gives within 3 %
+#: and 7 settings each (README, table of ideas, session 18): the ratios to the default's 1.36 (stride 2),
+#: 2.07 (1), 1.24 (4 points, stride 8), 1.64 (4 points, stride 4), which the model gives within 3 %
 COST_FIXED, COST_PER_POINT = 4.4, 1.35
 #: the pilot's seeds (fixed: the same scene gets the same variance estimates on every run)
-SEEDS = (0x5EED1, 0x5EED2, 0x5EED3)
+SEEDS = (0x5EED1, 0x5EED2)
 
 
 @dataclass(frozen=True)
