@@ -297,9 +297,9 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
     if bad:
         raise ValueError(f"volcone bench: sampler(s) {bad}; accepted: {list(SAMPLERS + EXTRA_SAMPLERS)}")
     samplers = tuple(dict.fromkeys(SAMPLERS + tuple(samplers)))
+    selected_ablations(ablations)  # refused before any render or folder
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    selected_ablations(ablations)  # refused before any render
     settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise,
                 "ablations": ablations if isinstance(ablations, bool) else
                 [a[0] for a in selected_ablations(ablations)],
@@ -466,7 +466,7 @@ def add_parser(sub):
                    help="gaussian_cone's spp (default 4 16 64)")
     s.add_argument("--ablations", nargs="*", metavar="LABEL", default=None,
                    help="also the knobs of the default preset: all, or those whose label holds one of the "
-                        "LABELs (e.g. --ablations 'no pilot')")
+                        "LABELs (e.g. --ablations 'no pilot'; the configs before it)")
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
@@ -494,8 +494,9 @@ def _cmd(args) -> int:
         if Path(out) == RESULTS:
             out = RESULTS.joinpath("bench_sweep", *(["skies"] if args.skies else []), f"seed{args.sweep}")
     _, md = run(configs, res=args.res, spp_list=sorted(set(args.spp)),
-                ref_noise=ref_noise, ablations=args.ablations == [] or (args.ablations or False), out=out,
-                resume=not args.fresh,
+                ref_noise=ref_noise, out=out, resume=not args.fresh,
+                # --ablations alone: all of them; with labels: those; absent: none
+                ablations=True if args.ablations == [] else (args.ablations or False),
                 samplers=tuple(args.samplers))
     print(md)
     return 0
