@@ -62,12 +62,18 @@ def pick_in_strata(p_k: list, q: int, u) -> list:
     return out
 
 
+def item_at(values: list, j):
+    """``values[j]`` per lane for a JIT index ``j`` (UInt32, e.g. a loop variable): a chain of selects over the
+    few values a Python list holds."""
+    out = values[0]
+    for i in range(1, len(values)):
+        out = dr.select(j == i, values[i], out)
+    return out
+
+
 def stratum_choice(picks: list, j):
     """The pick of stratum ``j`` (UInt32, a loop variable) among :func:`pick_in_strata`'s ``picks``."""
-    k, pk = picks[0]
-    for i in range(1, len(picks)):
-        k, pk = dr.select(j == i, picks[i][0], k), dr.select(j == i, picks[i][1], pk)
-    return k, pk
+    return item_at([k for k, _ in picks], j), item_at([pk for _, pk in picks], j)
 
 
 def mix_with_floor(a: list, base: list) -> list:
@@ -254,10 +260,7 @@ class Lighting:
             k, pk = stratum_choice(picks, j)
             f = traced(direction(k), dr.gather(mi.Float, self.sph_w, k))
             if cv is not None:
-                ck = cv[0]
-                for i in range(1, n_cones):
-                    ck = dr.select(k == i, cv[i], ck)
-                f = f - ck
+                f = f - item_at(cv, k)
             return j + 1, S + f / pk
 
         _, S = dr.while_loop((mi.UInt32(0), S), lambda j, S: active & (j < m), body_sel,
@@ -315,5 +318,5 @@ class Lighting:
 
 
 __all__ = ["Lighting", "SceneRead", "read_scene", "env_radiance", "phase_value", "systematic_pick",
-           "pick_in_strata", "stratum_choice", "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
+           "pick_in_strata", "stratum_choice", "item_at", "mix_with_floor", "SELECTION_FLOOR", "Sun", "PointLight",
            "AmbientLobes", "UnsupportedSceneError"]
