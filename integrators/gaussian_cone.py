@@ -302,6 +302,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.preset, self.options = read_options(self.params)
+        self._render_tuning = None  # the pilot's choice for the render in progress (:meth:`render`)
 
     def to_string(self):
         o = self.options
@@ -360,10 +361,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
         sample positions are stratified (:func:`~.render_loop.render_stratified`). Where the scene leaves
         the sampling of its lighting to the pilot, the pilot runs first (once per scene: :meth:`tuned`)."""
         s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        self.tuned(scene, s)
-        if self.stratified_positions(s):
-            return render_stratified(self, scene, s, seed, spp, develop, evaluate)
-        return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
+        self._render_tuning = self.tuned(scene, s)
+        try:
+            if self.stratified_positions(s):
+                return render_stratified(self, scene, s, seed, spp, develop, evaluate)
+            return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
+        finally:
+            self._render_tuning = None
 
     def fixed_tuning(self, lighting) -> Tuning:
         """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
@@ -386,8 +390,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice
         (:func:`~.tuning.tune` through ``sensor``, cached on the content of the medium, the emitters, the
         surfaces, the options and whether the pixel positions are stratified, so that a moved camera or
-        another film keeps it) where :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`. Also what
-        :meth:`sample` uses next."""
+        another film keeps it) where :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`."""
         b = prepare(self, scene)
         candidates = self.tuning_candidates(b.lighting)
         if not candidates:
@@ -432,13 +435,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
         ``independent`` sampler, with ``stratify``) stratifies the integrator's own dimensions over each
         pixel's samples: the quantile offset, the subsets of ambient cones, the cones' and the sky's 2D
         samples. ``tuning`` (a :class:`~.tuning.Tuning`, the pilot's candidate) overrides the sampling of
-        the lighting that :meth:`tuned` chose for the last render."""
+        the lighting: within :meth:`render` the one :meth:`tuned` chose for its scene, outside it (a call
+        of its own) :meth:`fixed_tuning`, never another scene's choice."""
         o = self.options
         strata = strata if o.stratify else None
         b = prepare(self, scene)
         if tuning is None:
-            report = self.tuning_report()
-            tuning = report["chosen"] if report is not None else self.fixed_tuning(b.lighting)
+            tuning = self._render_tuning if self._render_tuning is not None else self.fixed_tuning(b.lighting)
         stride = tuning.sphere_stride
         surf = surface_setup(self, scene, b)  # None without surfaces: the volume-only kernel is unchanged
         ray = mi.Ray3f(ray)

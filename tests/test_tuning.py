@@ -140,3 +140,31 @@ def integ_lighting(integ, scene):
     from volcone.integrators.gaussian_setup import prepare
 
     return prepare(integ, scene).lighting
+
+
+def test_a_call_of_sample_of_its_own_takes_the_fixed_sampling_not_the_last_renders(sky_scene):
+    """``sample`` called outside ``render`` (no pilot for its scene) traces the fixed sampling, never the
+    choice the pilot made for the scene rendered last: its radiance is that of ``tuning=fixed`` on the same
+    samples."""
+    import mitsuba as mi
+
+    from volcone.integrators.tuning import Tuning
+
+    integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True})
+    render_with(integ, sky_scene, spp=4, seed=1)
+    chosen, fixed = integ.tuning_report()["chosen"], integ.fixed_tuning(integ_lighting(integ, sky_scene))
+    n = 256
+    u = np.random.default_rng(3).random((2, n))
+
+    def radiance(tuning):
+        from volcone.integrators.render_loop import sensor_ray
+
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(7, n)
+        ray, _ = sensor_ray(sky_scene.sensors()[0], sampler, mi.Point2f(mi.Float(u[0]), mi.Float(u[1])))
+        return np.array(integ.sample(sky_scene, sampler, mi.Ray3f(ray), tuning=tuning)[0], np.float64)
+
+    own = radiance(None)
+    assert np.array_equal(own, radiance(fixed)) and own.max() > 0
+    other = chosen if chosen != fixed else Tuning(1, 4)
+    assert not np.array_equal(own, radiance(other))
