@@ -302,7 +302,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.preset, self.options = read_options(self.params)
-        self._render_tuning = None  # the pilot's choice for the render in progress (:meth:`render`)
+        self._rendering = None  # (set-up, the pilot's choice) of the render in progress (:meth:`render`)
 
     def to_string(self):
         o = self.options
@@ -361,13 +361,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
         sample positions are stratified (:func:`~.render_loop.render_stratified`). Where the scene leaves
         the sampling of its lighting to the pilot, the pilot runs first (once per scene: :meth:`tuned`)."""
         s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
-        self._render_tuning = self.tuned(scene, s)
+        b = prepare(self, scene)  # once per render: sample() traces with it (a set-up reads the whole scene)
+        self._rendering = (b, self.tuned(scene, s, b))
         try:
             if self.stratified_positions(s):
                 return render_stratified(self, scene, s, seed, spp, develop, evaluate)
             return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)
         finally:
-            self._render_tuning = None
+            self._rendering = None
 
     def fixed_tuning(self, lighting) -> Tuning:
         """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
@@ -386,12 +387,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return []
         return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points)
 
-    def tuned(self, scene, sensor) -> Tuning:
+    def tuned(self, scene, sensor, setup: GaussianConeSetup | None = None) -> Tuning:
         """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice
         (:func:`~.tuning.tune` through ``sensor``, cached on the content of the medium, the emitters, the
         surfaces, the options and whether the pixel positions are stratified, so that a moved camera or
-        another film keeps it) where :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`."""
-        b = prepare(self, scene)
+        another film keeps it) where :meth:`tuning_candidates` has any, else :meth:`fixed_tuning`. ``setup``:
+        the scene's :func:`~.gaussian_setup.prepare`, where the caller has it."""
+        b = setup if setup is not None else prepare(self, scene)
         candidates = self.tuning_candidates(b.lighting)
         if not candidates:
             self.forget("tuning")
@@ -439,9 +441,12 @@ class GaussianConeIntegrator(VolconeIntegrator):
         of its own) :meth:`fixed_tuning`, never another scene's choice."""
         o = self.options
         strata = strata if o.stratify else None
-        b = prepare(self, scene)
+        if self._rendering is not None:
+            b, chosen = self._rendering
+        else:
+            b, chosen = prepare(self, scene), None
         if tuning is None:
-            tuning = self._render_tuning if self._render_tuning is not None else self.fixed_tuning(b.lighting)
+            tuning = chosen if chosen is not None else self.fixed_tuning(b.lighting)
         stride = tuning.sphere_stride
         surf = surface_setup(self, scene, b)  # None without surfaces: the volume-only kernel is unchanged
         ray = mi.Ray3f(ray)
