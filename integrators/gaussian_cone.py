@@ -104,7 +104,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
          sigma is at least r / r_sigma for a (sub-)cone radius r, in [0.5, 32]. The paper: 2; 4 keeps every
          Gaussian's 2 sigma support inside its cone; the default's 16 makes them thin. 32 for wide AO cones
          over sparse thin matter (vessels), which thicker Gaussians darken: 1.2x the time there, 1.1-1.5x on
-         the configs for no gain (README, table of ideas). (Default: preset's)
+         the configs for no gain (README, table of ideas). An AO cone split 3 from 25 degrees (a split the
+         scene gives) takes 1.41x it, so that its Gaussians are as wide as split 7's
+         (``gaussian_options.ao_r_sigma``). (Default: preset's)
      * - sky_r_sigma
        - |float|
        - r_sigma of the sky cones of a surface point (each prefilters its cell of the hemisphere, whose axis

@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from .cone_kernels import DevicePyramid, DeviceTables
-from .gaussian_options import GaussianConeOptions, ao_split
+from .gaussian_options import GaussianConeOptions, ao_r_sigma, ao_split
 from .keys import content_key, plugin_key
 from .light_cache import LightCache
 from .lighting import Lighting
@@ -43,9 +43,11 @@ def add_table(t: DeviceTables, o: GaussianConeOptions, pyr: DevicePyramid, voxel
         t.add(name, half_angle_deg, 1, length, pyr.sigma0, pyr.n_levels, 1.5 * pyr.sigma0, 0.0, "unit", True,
               voxel, 4.0, 0.0, 2.5)
         return
+    if r_sigma is None:
+        r_sigma = ao_r_sigma(o.r_sigma, half_angle_deg, split) if name == "ao" else o.r_sigma
     t.add(name, half_angle_deg, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
-          o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel,
-          o.r_sigma if r_sigma is None else r_sigma, o.near_min, o.sample_spacing)
+          o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, r_sigma, o.near_min,
+          o.sample_spacing)
 
 
 @dataclass

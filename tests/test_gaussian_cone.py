@@ -345,6 +345,32 @@ def test_a_box_face_that_cuts_the_medium_against_closed_form(alpha):
     assert got / half_space_ao_closed_form(alpha, 20.0) == pytest.approx(1.0, abs=0.03)
 
 
+def test_a_wide_ao_cone_split_3_keeps_the_gaussians_of_split_7():
+    """A scene's split 3 for an AO cone from 25 degrees (where split 0 takes 7) is kept, with the far field's
+    Gaussians as wide as the split-7 cone's: r_c / sigma scaled by the ratio of the sub-cones' tangents
+    (1.41 at 30 degrees), so the table holds more, narrower samples than at the plain r_sigma; below 25
+    degrees, and for other splits, r_sigma as given."""
+    import math
+
+    import mitsuba as mi
+
+    from volcone.integrators.cone_kernels import DeviceTables
+    from volcone.integrators.cone_table import SPLIT_DIVISOR
+    from volcone.integrators.gaussian_options import ao_r_sigma
+    from volcone.integrators.gaussian_setup import add_table, prepare
+
+    t = math.radians(30.0)
+    assert ao_r_sigma(16.0, 30.0, 3) == pytest.approx(16 * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7]))
+    assert 1.40 < ao_r_sigma(1.0, 30.0, 3) < 1.42
+    assert ao_r_sigma(16.0, 24.9, 3) == ao_r_sigma(16.0, 30.0, 7) == ao_r_sigma(16.0, 30.0, 1) == 16.0
+    integ = mi.load_dict({"type": "gaussian_cone", "split": 3, "hide_emitters": True})
+    b = prepare(integ, half_space_scene(60.0, half_angle=30.0))
+    ao = b.tables.specs["ao"]
+    plain = DeviceTables()
+    add_table(plain, integ.options, b.pyr, 1.0, "ao", ao.half_angle_deg, 3, ao.length, r_sigma=integ.options.r_sigma)
+    assert ao.split == 3 and ao.n_samples > plain.specs["ao"].n_samples
+
+
 @pytest.mark.parametrize("half_angle,split", [(20.0, 3), (24.9, 3), (25.0, 7), (30.0, 7)])
 def test_split_unsaid_follows_the_ao_cones_half_angle(half_angle, split):
     """split 0 (the default): 3 sub-cones below 25 degrees, 7 from 25 (a wider split-3 cone's sub-cones blur
