@@ -196,7 +196,8 @@ def ao_r_sigma(r_sigma: float, half_angle_deg: float, split: int) -> float:
     over each Gaussian before the exponential, which darkens thin matter by the Gaussian's width, not by the
     number of sub-cones; their sampled directions average over the cone's width either way (unseen scenes,
     a 30 degree cone split 3 at 256 spp, 128x128: aneurism_s2 0.038 -> 0.029, aneurism_sk2 0.034 -> 0.029 on
-    the object at 1.06-1.08x the time; no change where the cone leaves the matter within its near field)."""
+    the object at 1.06-1.08x the time; no change where the cone leaves the matter within its near field).
+    Only with ``sampled_axes`` (:func:`~.gaussian_setup.add_table`): ``paper`` keeps its r_sigma."""
     if not (split == 3 and half_angle_deg >= WIDE_AO_DEG):
         return r_sigma
     from .cone_table import SPLIT_DIVISOR

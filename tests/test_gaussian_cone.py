@@ -349,7 +349,7 @@ def test_a_wide_ao_cone_split_3_keeps_the_gaussians_of_split_7():
     """A scene's split 3 for an AO cone from 25 degrees (where split 0 takes 7) is kept, with the far field's
     Gaussians as wide as the split-7 cone's: r_c / sigma scaled by the ratio of the sub-cones' tangents
     (1.41 at 30 degrees), so the table holds more, narrower samples than at the plain r_sigma; below 25
-    degrees, and for other splits, r_sigma as given."""
+    degrees, for other splits and for the paper's fixed sub-cone directions (``paper``), r_sigma as given."""
     import math
 
     import mitsuba as mi
@@ -361,14 +361,20 @@ def test_a_wide_ao_cone_split_3_keeps_the_gaussians_of_split_7():
 
     t = math.radians(30.0)
     assert ao_r_sigma(16.0, 30.0, 3) == pytest.approx(16 * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7]))
-    assert 1.40 < ao_r_sigma(1.0, 30.0, 3) < 1.42
+    assert 1.40 < ao_r_sigma(1.0, 30.0, 3) < 1.42  # the rule itself; add_table applies it with sampled_axes
     assert ao_r_sigma(16.0, 24.9, 3) == ao_r_sigma(16.0, 30.0, 7) == ao_r_sigma(16.0, 30.0, 1) == 16.0
     integ = mi.load_dict({"type": "gaussian_cone", "split": 3, "hide_emitters": True})
     b = prepare(integ, half_space_scene(60.0, half_angle=30.0))
     ao = b.tables.specs["ao"]
     plain = DeviceTables()
-    add_table(plain, integ.options, b.pyr, 1.0, "ao", ao.half_angle_deg, 3, ao.length, r_sigma=integ.options.r_sigma)
+    add_table(plain, integ.options, b.pyr, min(b.lighting.grid.spacing_xyz), "ao", ao.half_angle_deg, 3, ao.length, r_sigma=integ.options.r_sigma)
     assert ao.split == 3 and ao.n_samples > plain.specs["ao"].n_samples
+    paper = mi.load_dict({"type": "gaussian_cone", "preset": "paper", "split": 3, "hide_emitters": True})
+    bp = prepare(paper, half_space_scene(60.0, half_angle=30.0))
+    spec = bp.tables.specs["ao"]
+    kept = DeviceTables()
+    add_table(kept, paper.options, bp.pyr, min(bp.lighting.grid.spacing_xyz), "ao", spec.half_angle_deg, 3, spec.length, r_sigma=paper.options.r_sigma)
+    assert spec.n_samples == kept.specs["ao"].n_samples  # the paper's fixed directions: its r_sigma as it is
 
 
 @pytest.mark.parametrize("half_angle,split", [(20.0, 3), (24.9, 3), (25.0, 7), (30.0, 7)])
