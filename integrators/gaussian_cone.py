@@ -364,8 +364,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
         the sampling of its lighting to the pilot, the pilot runs first (once per scene: :meth:`tuned`)."""
         s = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         b = prepare(self, scene)  # once per render: sample() traces with it (a set-up reads the whole scene)
-        self._rendering = (b, self.tuned(scene, s, b))
         try:
+            self._rendering = (b, None)  # the pilot's passes trace with it too (each names its candidate)
+            self._rendering = (b, self.tuned(scene, s, b))
             if self.stratified_positions(s):
                 return render_stratified(self, scene, s, seed, spp, develop, evaluate)
             return mi.SamplingIntegrator.render(self, scene, s, seed, spp, develop, evaluate)

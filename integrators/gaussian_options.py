@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, fields, replace
 
 from .base import Params
+from .cone_table import SPLIT_DIVISOR
 from .tuning import PILOT_PIXELS
 
 
@@ -200,8 +201,6 @@ def ao_r_sigma(r_sigma: float, half_angle_deg: float, split: int) -> float:
     Only with ``sampled_axes`` (:func:`~.gaussian_setup.add_table`): ``paper`` keeps its r_sigma."""
     if not (split == 3 and half_angle_deg >= WIDE_AO_DEG):
         return r_sigma
-    from .cone_table import SPLIT_DIVISOR
-
     t = math.radians(half_angle_deg)
     return r_sigma * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7])
 

@@ -297,12 +297,11 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
     if bad:
         raise ValueError(f"volcone bench: sampler(s) {bad}; accepted: {list(SAMPLERS + EXTRA_SAMPLERS)}")
     samplers = tuple(dict.fromkeys(SAMPLERS + tuple(samplers)))
-    selected_ablations(ablations)  # refused before any render or folder
+    chosen = selected_ablations(ablations)  # refused before any render or folder
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"res": res, "spp": list(spp_list), "ref_noise": ref_noise,
-                "ablations": ablations if isinstance(ablations, bool) else
-                [a[0] for a in selected_ablations(ablations)],
+                "ablations": ablations if isinstance(ablations, bool) else [a[0] for a in chosen],
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
     if samplers != SAMPLERS:  # the files of runs without extra samplers stay valid
         settings["samplers"] = list(samplers)

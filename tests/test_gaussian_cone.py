@@ -360,20 +360,23 @@ def test_a_wide_ao_cone_split_3_keeps_the_gaussians_of_split_7():
     from volcone.integrators.gaussian_setup import add_table, prepare
 
     t = math.radians(30.0)
-    assert ao_r_sigma(16.0, 30.0, 3) == pytest.approx(16 * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7]))
+    ratio = math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7])
+    assert ao_r_sigma(16.0, 30.0, 3) == pytest.approx(16 * ratio)
     assert 1.40 < ao_r_sigma(1.0, 30.0, 3) < 1.42  # the rule itself; add_table applies it with sampled_axes
     assert ao_r_sigma(16.0, 24.9, 3) == ao_r_sigma(16.0, 30.0, 7) == ao_r_sigma(16.0, 30.0, 1) == 16.0
     integ = mi.load_dict({"type": "gaussian_cone", "split": 3, "hide_emitters": True})
     b = prepare(integ, half_space_scene(60.0, half_angle=30.0))
     ao = b.tables.specs["ao"]
     plain = DeviceTables()
-    add_table(plain, integ.options, b.pyr, min(b.lighting.grid.spacing_xyz), "ao", ao.half_angle_deg, 3, ao.length, r_sigma=integ.options.r_sigma)
+    add_table(plain, integ.options, b.pyr, min(b.lighting.grid.spacing_xyz), "ao", ao.half_angle_deg, 3,
+              ao.length, r_sigma=integ.options.r_sigma)
     assert ao.split == 3 and ao.n_samples > plain.specs["ao"].n_samples
     paper = mi.load_dict({"type": "gaussian_cone", "preset": "paper", "split": 3, "hide_emitters": True})
     bp = prepare(paper, half_space_scene(60.0, half_angle=30.0))
     spec = bp.tables.specs["ao"]
     kept = DeviceTables()
-    add_table(kept, paper.options, bp.pyr, min(bp.lighting.grid.spacing_xyz), "ao", spec.half_angle_deg, 3, spec.length, r_sigma=paper.options.r_sigma)
+    add_table(kept, paper.options, bp.pyr, min(bp.lighting.grid.spacing_xyz), "ao", spec.half_angle_deg, 3,
+              spec.length, r_sigma=paper.options.r_sigma)
     assert spec.n_samples == kept.specs["ao"].n_samples  # the paper's fixed directions: its r_sigma as it is
 
 
