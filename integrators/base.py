@@ -129,14 +129,14 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         source = env if sky is None else sky.residual
         return self.cached(f"env_{kind}", key, lambda: FilteredEnvironment(prefilter(source, half_angle_deg, kernel)))
 
-    def env_sky(self, env) -> EnvSky:
+    def env_sky(self, env, env_key: str | None = None) -> EnvSky:
         """The environment's compact bright regions taken out as suns (:func:`~.env_suns.split_suns`), cached
-        on its content."""
+        on its content (``env_key``, its :func:`~.keys.plugin_key` if not given)."""
         def split():
             residual, suns = env_without_suns(env)
             return EnvSky(residual, [Sun(s.to_light, s.half_angle_deg, s.power, name=f"env_sun{k}")
                                      for k, s in enumerate(suns)])
-        return self.cached("env_sky", plugin_key(env), split)
+        return self.cached("env_sky", env_key or plugin_key(env), split)
 
     def scene_lighting(self, scene, *, occlusion_distance: float, shadow_distance: float, sphere_cones: int,
                        prefilter_env: bool = True, env_suns: bool = False, sub_cone_radiance: bool = False):
@@ -149,6 +149,11 @@ class VolconeIntegrator(mi.SamplingIntegrator):
         kinds ``sphere_sub``, ``ao_sub``) and weight each sub-cone's transmittance by it."""
         read = read_scene(scene, self.plugin, self.medium_grid(scene))
         grid = read.grid
+        # every emitter hashed once per render (an environment map's hash reads its whole bitmap): the caches
+        # below and the integrators' own (the pilot's choice, the AO light cache) key on these
+        emitters = list(scene.emitters())
+        keys = [plugin_key(e) for e in emitters]
+        env_key = next((k for e, k in zip(reversed(emitters), reversed(keys)) if e.is_environment()), None)
         self.cached("alignment", grid.key,
                     lambda: check_grid_alignment(grid, plugin=self.plugin))
         lobes = None
@@ -157,7 +162,7 @@ class VolconeIntegrator(mi.SamplingIntegrator):
                                 lambda: ambient_lobes(grid.medium, sphere_cones, plugin=self.plugin))
         filtered, sky = {}, None
         if prefilter_env and env_suns and needs_prefilter(read.env):
-            sky = self.env_sky(read.env)
+            sky = self.env_sky(read.env, env_key)
             if sky.suns:
                 read = replace(read, suns=list(read.suns) + sky.suns)
             else:
@@ -178,11 +183,10 @@ class VolconeIntegrator(mi.SamplingIntegrator):
             # too (bonsai_sky at 256 spp 0.0145 -> 0.0124, scratch)
             if lobes.cone_weight > 0 and sub_cone_radiance:
                 kinds.append(("ao_sub", lobes.cone_half_angle_deg / SPLIT_DIVISOR[3] / 2, "uniform"))
-            env_key = plugin_key(read.env)
             for kind, ha, kernel in kinds:
                 filtered[kind] = self.prefiltered_env(read.env, kind, ha, kernel, env_key, sky)
         return Lighting(read, occlusion_distance=occlusion_distance, shadow_distance=shadow_distance, lobes=lobes,
-                        filtered=filtered, sky=sky)
+                        filtered=filtered, sky=sky, env_key=env_key, emitters_key=content_key(*keys))
 
     def aov_names(self):
         return []

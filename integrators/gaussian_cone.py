@@ -403,8 +403,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return self.fixed_tuning(b.lighting)
         lt = b.lighting
         # not the view: the choice follows the volume and its lighting, and a moving camera keeps it
-        key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()),
-                          *[plugin_key(e) for e in scene.emitters()], self.stratified_positions(sensor),
+        emitters = lt.emitters_key or content_key(*[plugin_key(e) for e in scene.emitters()])
+        key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()), emitters,
+                          self.stratified_positions(sensor),
                           *[plugin_key(x) for x in surface_shapes(scene, self.plugin)])
         o = self.options
         report = self.cached("tuning", key, lambda: tune(self, scene, sensor, candidates, o.sphere_cones,

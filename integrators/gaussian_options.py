@@ -190,19 +190,20 @@ def ao_split(split: int, half_angle_deg: float) -> int:
     return split if split else (7 if half_angle_deg >= WIDE_AO_DEG else 3)
 
 
-def ao_r_sigma(r_sigma: float, half_angle_deg: float, split: int) -> float:
-    """The AO cone's r_c / sigma: ``r_sigma``, or for a cone split 3 from :data:`WIDE_AO_DEG` (a split the
-    scene gave, where :func:`ao_split` would take 7) ``r_sigma`` x tan(theta / 2.15) / tan(theta / 3.01)
-    (1.41 at 30 degrees): its Gaussians as wide as the split-7 cone's. The far field averages the extinction
-    over each Gaussian before the exponential, which darkens thin matter by the Gaussian's width, not by the
-    number of sub-cones; their sampled directions average over the cone's width either way (unseen scenes,
-    a 30 degree cone split 3 at 256 spp, 128x128: aneurism_s2 0.038 -> 0.029, aneurism_sk2 0.034 -> 0.029 on
-    the object at 1.06-1.08x the time; no change where the cone leaves the matter within its near field).
-    Only with ``sampled_axes`` (:func:`~.gaussian_setup.add_table`): ``paper`` keeps its r_sigma."""
-    if not (split == 3 and half_angle_deg >= WIDE_AO_DEG):
-        return r_sigma
+def ao_r_sigma(o: GaussianConeOptions, half_angle_deg: float, split: int) -> float:
+    """The AO cone's r_c / sigma under the options ``o``: ``o.r_sigma``, or for a cone split 3 from
+    :data:`WIDE_AO_DEG` (a split the scene gave, where :func:`ao_split` would take 7) with ``sampled_axes``
+    ``o.r_sigma`` x tan(theta / 2.15) / tan(theta / 3.01) (1.41 at 30 degrees): its Gaussians as wide as the
+    split-7 cone's. The far field averages the extinction over each Gaussian before the exponential, which
+    darkens thin matter by the Gaussian's width, not by the number of sub-cones; their sampled directions
+    average over the cone's width either way (unseen scenes, a 30 degree cone split 3 at 256 spp, 128x128:
+    aneurism_s2 0.038 -> 0.029, aneurism_sk2 0.034 -> 0.029 on the object at 1.06-1.08x the time; no change
+    where the cone leaves the matter within its near field). The rule rests on the sampled directions:
+    ``paper``'s fixed sub-cone axes keep its r_sigma."""
+    if not (o.sampled_axes and split == 3 and half_angle_deg >= WIDE_AO_DEG):
+        return o.r_sigma
     t = math.radians(half_angle_deg)
-    return r_sigma * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7])
+    return o.r_sigma * math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7])
 
 
 def read_options(p: Params) -> tuple[str, GaussianConeOptions]:

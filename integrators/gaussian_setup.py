@@ -44,8 +44,7 @@ def add_table(t: DeviceTables, o: GaussianConeOptions, pyr: DevicePyramid, voxel
               voxel, 4.0, 0.0, 2.5)
         return
     if r_sigma is None:
-        # the wide split-3 rule rests on the sub-cones' sampled directions: the paper's fixed ones keep r_sigma
-        r_sigma = ao_r_sigma(o.r_sigma, half_angle_deg, split) if name == "ao" and o.sampled_axes else o.r_sigma
+        r_sigma = ao_r_sigma(o, half_angle_deg, split) if name == "ao" else o.r_sigma
     t.add(name, half_angle_deg, split, length, pyr.sigma0, pyr.n_levels, o.initial_step * pyr.sigma0,
           o.near_field, o.amplitude, o.analytic_first, o.near_step * voxel, r_sigma, o.near_min,
           o.sample_spacing)
@@ -177,7 +176,7 @@ def _light_caches(integ, scene, b: GaussianConeSetup, table_key):
             tex = cache.build("ambient", fn, 3, occupied)
             dr.eval(tex.tensor())
             return tex
-        key = content_key(cache_key, None if eye is None else eye.tolist(), fwd.tolist(), plugin_key(lt.env))
+        key = content_key(cache_key, None if eye is None else eye.tolist(), fwd.tolist(), lt.env_key or plugin_key(lt.env))
         cache.textures["ambient"] = integ.cached("ao_cache", key, build_ao)
 
 

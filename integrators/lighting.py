@@ -126,11 +126,15 @@ class Lighting:
     ``lobes``: the phase function's :class:`AmbientLobes` (None where the integrator never lights from the
     environment; :meth:`.base.VolconeIntegrator.scene_lighting` computes and caches them). ``L_ao`` / ``L_sh``: length (world) of the ambient and shadow cones, capped at the box diagonal (nothing
     occludes beyond the box); a negative distance asks for the box diagonal, as volpath sees to the box edge.
+    ``env_key`` / ``emitters_key``: content keys of the environment emitter and of all the scene's emitters
+    (:func:`~.keys.plugin_key`), computed once by whoever read the scene; None where not given.
     """
 
     def __init__(self, read: SceneRead, *, occlusion_distance: float, shadow_distance: float,
-                 lobes: AmbientLobes | None, filtered: dict | None = None, sky=None):
+                 lobes: AmbientLobes | None, filtered: dict | None = None, sky=None, env_key: str | None = None,
+                 emitters_key: str | None = None):
         grid = read.grid
+        self.env_key, self.emitters_key = env_key, emitters_key
         self.sky = sky  # an EnvSky: the environment's suns are among self.suns, its cones see sky.residual
         self.grid, self.medium, self.env, self.suns = grid, grid.medium, read.env, read.suns
         self.lights = list(read.lights)

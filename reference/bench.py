@@ -237,7 +237,10 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
                "cost_over_ea": (warm.cpu_seconds / spp) / (out["ea"]["cpu_s"] / mid),
                "precompute_bytes": integ.precompute_bytes()}
         report = integ.tuning_report() if hasattr(integ, "tuning_report") else None
-        row["tuning"] = None if report is None else report["chosen"].label()  # the pilot's, once per scene
+        chosen = None if report is None else report["chosen"]  # the pilot's, once per scene
+        row["tuning"] = None if chosen is None else chosen.label()
+        row["sphere_stride"] = None if chosen is None else chosen.sphere_stride
+        row["shading_points"] = None if chosen is None else chosen.shading_points
         row["pilot_s"] = None if report is None else report["seconds"]
         for est, u in out["unbiased"].items():
             t_eq = equal_error_time((u["s2"], u["cpu_per_spp"]), e_obj)
@@ -327,10 +330,13 @@ def _x(v, fmt="{:.0f}"):
 
 
 def _tuning_cell(v) -> str:
-    """The pilot's choice of a row (``sphere_stride=q, shading_points=n`` as ``q / n``) and its seconds."""
+    """The pilot's choice of a row (its stride and points) and its seconds; a row of a run before the rows held
+    the two numbers is read by its label (``sphere_stride=q, shading_points=n``)."""
     if not v.get("tuning"):
         return "-"
-    q, n = (part.split("=")[1] for part in v["tuning"].split(", "))
+    q, n = v.get("sphere_stride"), v.get("shading_points")
+    if q is None or n is None:
+        q, n = (part.split("=")[1] for part in v["tuning"].split(", "))
     return f"stride {q}, {n} points ({v['pilot_s']:.1f} s)"
 
 

@@ -164,3 +164,11 @@ def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
         rows = evaluate([str(cfg)], res=8, spp=2, ref_noise=0.2, out=tmp_path / "out", progress=False, resume=resume)
         assert sorted(r["config"] for r in rows) == sorted([str(cfg), "other"])
         assert "other" in (tmp_path / "out" / "evaluate.md").read_text()
+
+
+def test_the_pilot_cell_reads_a_row_s_stride_and_points_and_an_older_row_s_label():
+    row = {"tuning": "sphere_stride=4, shading_points=2", "sphere_stride": 8, "shading_points": 4, "pilot_s": 1.5}
+    assert bench._tuning_cell(row) == "stride 8, 4 points (1.5 s)"
+    older = {"tuning": "sphere_stride=2, shading_points=2", "pilot_s": 3.0}
+    assert bench._tuning_cell(older) == "stride 2, 2 points (3.0 s)"
+    assert bench._tuning_cell({"tuning": None}) == "-"

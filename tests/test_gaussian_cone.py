@@ -356,14 +356,18 @@ def test_a_wide_ao_cone_split_3_keeps_the_gaussians_of_split_7():
 
     from volcone.integrators.cone_kernels import DeviceTables
     from volcone.integrators.cone_table import SPLIT_DIVISOR
-    from volcone.integrators.gaussian_options import ao_r_sigma
+    from dataclasses import replace
+
+    from volcone.integrators.gaussian_options import PRESETS, ao_r_sigma
     from volcone.integrators.gaussian_setup import add_table, prepare
 
     t = math.radians(30.0)
     ratio = math.tan(t / SPLIT_DIVISOR[3]) / math.tan(t / SPLIT_DIVISOR[7])
-    assert ao_r_sigma(16.0, 30.0, 3) == pytest.approx(16 * ratio)
-    assert 1.40 < ao_r_sigma(1.0, 30.0, 3) < 1.42  # the rule itself; add_table applies it with sampled_axes
-    assert ao_r_sigma(16.0, 24.9, 3) == ao_r_sigma(16.0, 30.0, 7) == ao_r_sigma(16.0, 30.0, 1) == 16.0
+    o = replace(PRESETS["sampled"], r_sigma=16.0)
+    assert o.sampled_axes and ao_r_sigma(o, 30.0, 3) == pytest.approx(16 * ratio)
+    assert 1.40 < ao_r_sigma(replace(o, r_sigma=1.0), 30.0, 3) < 1.42
+    assert ao_r_sigma(o, 24.9, 3) == ao_r_sigma(o, 30.0, 7) == ao_r_sigma(o, 30.0, 1) == 16.0
+    assert ao_r_sigma(replace(o, sampled_axes=False), 30.0, 3) == 16.0
     integ = mi.load_dict({"type": "gaussian_cone", "split": 3, "hide_emitters": True})
     b = prepare(integ, half_space_scene(60.0, half_angle=30.0))
     ao = b.tables.specs["ao"]
