@@ -182,14 +182,34 @@ def cell_directions(frame, theta, n, u, rotation):
     return out
 
 
+def split_turn(sample):
+    """The angle (radians) by which a split cone's pattern turns about its axis: 2 pi x the third value of the
+    cone's ``sample`` (x, y, turn, ...), which must be independent of x. Turned by x itself, as x also places
+    each direction within its cell, the sub-cones' azimuths about the axis were not uniform (0.75-1.26x
+    their mean density for split 3, fixed in the axis' frame: a bias where the occlusion differs across the
+    cone, which more samples do not remove)."""
+    if len(sample) < 3:
+        raise ValueError("cone_transmittance: a split cone's sample needs a third value, the pattern's turn "
+                         f"(independent of the first); got {len(sample)} values")
+    return sample[2] * (2 * math.pi)
+
+
+def sampled_sub_directions(frame, theta, n, sample):
+    """The directions along which a split cone's n sub-cones run with a cone ``sample`` (x, y, turn): one in
+    each cell (:func:`cell_directions`), the pattern turned by :func:`split_turn`. Weighted by their cells'
+    weights they are distributed over the cone as its cosine-weighted lobe is."""
+    return cell_directions(frame, theta, n, sample, split_turn(sample))
+
+
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
                        kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False,
-                       visible=None, radiance=None):
+                       visible=None, radiance=None, sub_cones: int | None = None):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
-    With `sample` (a 2D uniform sample per lane) the split pattern is turned about the axis by a random
-    angle, and each sub-cone's near field runs along a random direction of its cell of the cone
+    With `sample` (uniform values per lane: x, y and, for a split cone, the turn: :func:`split_turn`) the
+    split pattern is turned about the axis by a random angle, and each sub-cone's near field runs along a
+    random direction of its cell of the cone
     (:func:`cell_directions`) instead of its axis: the near field, where the medium is marched unfiltered,
     becomes an unbiased estimate of the cone's transmittance there (a homogeneous slab is then exact at
     any half-angle), and the fixed directions of the split, a bias of every pixel, turn into noise that
@@ -200,11 +220,14 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     (Bool per lane): the surfaces' ray test along direction d; each sub-cone of a cone split from its apex
     counts only where the test along its own sampled direction passes (a cone that splits further on, or
     not at all, by the test along its one direction), and a cone all of whose directions are hidden is
-    not traced."""
+    not traced. ``sub_cones`` m (a split-3 cone with ``sample`` and ``split_near``): trace only the first m
+    of its sub-cones, their mean its transmittance: with the pattern's turn uniform, each sub-cone's direction
+    alone is distributed over the whole cone as the cone's lobe is (:func:`sampled_sub_directions`), so the
+    mean of any of them is an unbiased estimate of the mean of all three, at m / 3 of their lookups."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
-    rotation = None if sample is None else sample[0] * (2 * math.pi)
+    rotation = None if sample is None or t.split == 1 else split_turn(sample)
 
     def sub_dirs(n):
         tilt = SPLIT_TILT[n] * theta
@@ -265,7 +288,9 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # a wide cone's near field is not its axis alone: march each sub-cone's axis, and trace the whole
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
-        near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
+        near = dirs if sample is None else sampled_sub_directions(frame, theta, t.split, sample)
+        if sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
+            near, dirs = near[:sub_cones], dirs[:sub_cones]
         vis = None
         if visible is not None:  # the ray tests first: a cone whose sub-cones the surfaces all hide is not traced
             vis = [visible(d) for d in near]
@@ -321,6 +346,8 @@ def _average(acc, theta, vis=None, radiance=None):
         e = [L * x for L, x in zip(radiance, e)]
     if len(e) == 1:
         return e[0]
+    if len(e) == 2:  # two of a split-3 cone's sub-cones (``sub_cones``)
+        return (e[0] + e[1]) / 2
     if len(e) == 3:
         return (e[0] + e[1] + e[2]) / 3
     c7 = opaque(math.cos(SPLIT_TILT[7] * theta))

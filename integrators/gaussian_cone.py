@@ -201,13 +201,20 @@ class GaussianConeIntegrator(VolconeIntegrator):
          shading points of one sample taking successive subsets (unbiased against all ``sphere_cones``, at
          1/q of their cost); 1 traces them all; 0 lets the pilot choose (``pilot_pixels``; 4 without it).
          (Default: 0; ``paper`` and ``improved``: 1)
+     * - sphere_sub_cones
+       - |int|
+       - With ``cone_sampling``: how many of its 3 sub-cones a sphere cone traces (1, 2, 3), their mean its
+         transmittance: with the split pattern turned at random each sub-cone's direction is spread over the
+         whole cone, so any of them is unbiased, at about 0.4 of a cone's time each; 0 lets the pilot
+         choose (3 without it). (Default: 0)
      * - pilot_pixels
        - |int|
        - Where a scene traces the sphere of cones with ``shading=sampled`` and leaves ``sphere_stride`` or
          ``shading_points`` at 0: before its first render (and again when its medium, emitters, surfaces
          or sampler kind change; a moved camera keeps the choice) a pilot renders a grid of at most this
-         many pixels of the film, twice with 8 spp, for each of up to 5 settings (strides 4, 2, 1 at 2
-         points; 4 points with strides 8 and 4), and keeps the one
+         many pixels of the film, twice with 8 spp, for each of up to 5 settings (the fixed one: stride 4,
+         2 points, 3 sub-cones; then one sub-cone per sphere cone with strides 2 and 1 at 2 points and 4 and
+         2 at 4 points, where ``sphere_sub_cones`` is 0; else strides 2, 1 and 8, 4), and keeps the one
          of lowest pixel variance x cost per sample (:mod:`~volcone.integrators.tuning`: reference-free, since
          every setting is unbiased; the cost from a model, so that the choice and the image are the same in
          every run). It costs about 5 x 16 samples per grid pixel, once; the choice and the measurements are
@@ -317,18 +324,22 @@ class GaussianConeIntegrator(VolconeIntegrator):
         return self.precomputed("pyramid")[0].nbytes + (cache.nbytes if cache is not None else 0)
 
     def cone_T(self, b: GaussianConeSetup, kind, p, axis, half_angle_deg, max_dist, active, sample=None,
-               visible=None, radiance=None):
+               visible=None, radiance=None, sphere_sub_cones: int = 3):
         """Transmittance of the cone ``kind`` (its sample table; the half-angle is the table's); with
-        ``radiance(d)``, the mean of radiance x transmittance over its sub-cones' directions."""
+        ``radiance(d)``, the mean of radiance x transmittance over its sub-cones' directions; a sphere cone
+        traces ``sphere_sub_cones`` of its 3 sub-cones."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
+        sub = sphere_sub_cones if kind == "sphere" and sphere_sub_cones < 3 else None
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
                                   o.split_near_field, b.occ, sample, o.sampled_axes, visible=visible,
-                                  radiance=radiance)
+                                  radiance=radiance, sub_cones=sub)
 
-    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None, subset=None):
+    def inscattered(self, b: GaussianConeSetup, p, wi, active, sample=None, surfaces=None, subset=None,
+                    sphere_sub_cones: int = 3):
         """Radiance scattered toward wi at p per unit albedo (the lighting's S, or 1 for emission-absorption);
-        ``surfaces`` (a :class:`~.surfaces.SurfaceLighting`, or None) occlude every cone by a ray test."""
+        ``surfaces`` (a :class:`~.surfaces.SurfaceLighting`, or None) occlude every cone by a ray test; each
+        sphere cone traces ``sphere_sub_cones`` of its sub-cones."""
         if self.options.emission_absorption:
             return mi.Color3f(1.0)
         cache = b.cache
@@ -339,11 +350,14 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if cache is not None and "shadow" in cache.textures:
             shadow, slot = cache.lookup("shadow", p), {i: k for k, i in enumerate(b.cached_suns)}
             sun_T = lambda i: shadow[slot[i]] if i in slot else None  # noqa: E731
-        cone_T = lambda *a, **k: self.cone_T(b, *a, sample=sample, **k)  # noqa: E731
+        cone_T = lambda *a, **k: self.cone_T(b, *a, sample=sample, sphere_sub_cones=sphere_sub_cones,  # noqa: E731
+                                             **k)
         if surfaces is not None:
             cone_T = surfaces.occluding(cone_T, sample, self.options.sphere_visibility == "sub_cone")
-        # with a cone sample the sphere of cones turns about wi by a random angle: its fixed directions average out
-        rotation = None if sample is None else sample[1] * (2 * math.pi)
+        # with a cone sample the sphere of cones turns about wi by a random angle of its own (its fourth value:
+        # turned by a value that also places the sub-cones in their cells, the two were correlated): the
+        # sphere's fixed directions average out
+        rotation = None if sample is None else sample[3] * (2 * math.pi)
         sun_dir = None if sample is None else lambda axis, ha: in_cone(axis, ha, sample)  # noqa: E731
         pilot = None
         if PILOT in b.tables.specs:  # the sphere cones' control variate: the coarse cone along each axis
@@ -377,18 +391,22 @@ class GaussianConeIntegrator(VolconeIntegrator):
         """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
         ``shading_points`` (0: :func:`points_per_sample`)."""
         o = self.options
-        return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE, o.shading_points or points_per_sample(lighting))
+        return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE, o.shading_points or points_per_sample(lighting),
+                      o.sphere_sub_cones or 3)
 
     def tuning_candidates(self, lighting) -> list[Tuning]:
         """What the pilot compares for this scene (:func:`~.tuning.sphere_candidates`), or [] where it does
         not run: ``pilot_pixels`` 0, nothing left free (``sphere_stride`` and ``shading_points`` both set),
         no sphere of cones, or a sampling the options do not draw per sample (``shading=steps``,
-        ``light_cache``, ``emission_absorption``)."""
+        ``light_cache``, ``emission_absorption``). The sub-cones are free where ``sphere_sub_cones`` is 0
+        and the cones' directions are sampled (``cone_sampling``, ``split_near_field``: fewer sub-cones
+        are unbiased only then)."""
         o = self.options
         if (not o.pilot_pixels or o.shading != "sampled" or o.light_cache or o.emission_absorption
                 or not lighting.traces_sphere or (o.sphere_stride and o.shading_points)):
             return []
-        return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points)
+        sub_free = not o.sphere_sub_cones and o.cone_sampling and o.split_near_field
+        return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points, sub_free)
 
     def tuned(self, scene, sensor, setup: GaussianConeSetup | None = None) -> Tuning:
         """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice
@@ -425,6 +443,16 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return None
         u = sampler.next_1d(active)
         return u if strata is None else strata.uniform_1d(u, dim)
+
+    @classmethod
+    def cone_sample(cls, sampler, active, strata=None, dim: int = 3) -> list:
+        """A cone's uniform values [x, y, turn, sphere turn]: x, y place its directions in their cells (2D
+        stratified, dimension ``dim``), turn turns a split cone's pattern (:func:`~.cone_kernels.split_turn`)
+        and sphere turn the sphere of cones about wi, both from a second 2D sample (dimension ``dim`` + 6),
+        independent of x and y."""
+        u = cls.sample_2d(sampler, active, strata, dim)
+        v = cls.sample_2d(sampler, active, strata, dim + 6)
+        return [u[0], u[1], v[0], v[1]]
 
     @staticmethod
     def sample_2d(sampler, active, strata=None, dim: int = 3):
@@ -465,17 +493,17 @@ class GaussianConeIntegrator(VolconeIntegrator):
             xi = sampler.next_1d(active)
             if strata is not None:
                 xi = strata.by_index(xi)
-            u0 = self.sample_2d(sampler, active, strata, 3) if o.cone_sampling else None
+            u0 = self.cone_sample(sampler, active, strata, 3) if o.cone_sampling else None
             u_sub = self.subset_uniform(sampler, active, stride, strata, 1)
 
             def lit_at(p, wi, lit, k):
-                u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c] for c in range(2)]
+                u = None if u0 is None else [u0[c] + mi.Float(k) * R2[c % 2] for c in range(4)]
                 # the points of one pixel sample take successive subsets of the sphere of cones
                 sub = None
                 if u_sub is not None:
                     v = u_sub + mi.Float(k) * opaque(1.0 / stride)
                     sub = (v - dr.floor(v), stride)
-                return self.inscattered(b, p, wi, lit, u, surf, sub)
+                return self.inscattered(b, p, wi, lit, u, surf, sub, tuning.sphere_sub_cones)
 
             kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
             L, T = march_quantiles(b.lighting.medium, ray, t0, t1, active, xi, lit_at,
@@ -490,7 +518,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         if surf is not None:  # the surface's direct lighting, seen through the medium in front of it
             hit = si.is_valid()
             u_sky = self.sample_2d(sampler, hit, strata, 5)
-            u_cone = self.sample_2d(sampler, hit, strata, 7) if o.cone_sampling else None
+            u_cone = self.cone_sample(sampler, hit, strata, 7) if o.cone_sampling else None
             u_sel = self.subset_uniform(sampler, hit, o.sky_stride, strata, 2)
             L += dr.select(active, T, 1.0) * surf.radiance(si, hit, u_sky, u_cone,
                                                            None if u_sel is None else (u_sel, o.sky_stride),

@@ -23,6 +23,7 @@ class GaussianConeOptions:
     shadow_min_angle: float = 0.1
     sphere_cones: int = 8
     sphere_stride: int = 0
+    sphere_sub_cones: int = 0  # 0: the pilot's choice (3 without it)
     ambient_selection: str = "radiance"
     sphere_control: bool = False
     sphere_visibility: str = "sub_cone"
@@ -139,6 +140,7 @@ _READERS = {
     "shadow_min_angle": ("float", dict(lo=1e-3, hi=45.0)),
     "sphere_cones": ("int", dict(lo=2, hi=64)),
     "sphere_stride": ("int", dict(lo=0, hi=64)),
+    "sphere_sub_cones": ("int", dict(allowed=(0, 1, 2, 3))),
     "ambient_selection": ("choice", dict(allowed=("radiance", "weight"))),
     "sphere_control": ("bool", {}),
     "sphere_visibility": ("choice", dict(allowed=("cone", "sub_cone"))),

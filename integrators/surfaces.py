@@ -122,11 +122,13 @@ def sky_half_angle_deg(n_cones: int) -> float:
 
 
 def lattice_shifts(u, n: int) -> list:
-    """n 2D samples from one: u shifted by the points (j / n, {j GOLDEN}) of a lattice, modulo 1 (u itself
-    first). For u uniform each is uniform, and together they cover the square evenly."""
+    """n samples from one: its first two values u shifted by the points (j / n, {j GOLDEN}) of a lattice,
+    modulo 1 (u itself first), any further value (a split cone's turn) by j / n. For u uniform each is
+    uniform, and together they cover the square evenly."""
     if u is None or n == 1:
         return [u]
-    return [mi.Point2f(_frac(u[0] + j / n), _frac(u[1] + (j * GOLDEN) % 1.0)) for j in range(n)]
+    return [[_frac(u[0] + j / n), _frac(u[1] + (j * GOLDEN) % 1.0)] + [_frac(v + j / n) for v in u[2:]]
+            for j in range(n)]
 
 
 def in_cone(axis, half_angle_deg, sample):

@@ -38,38 +38,57 @@ MARGIN = 0.9
 #: and 7 settings each (README, table of ideas, session 18): the ratios to the default's 1.36 (stride 2),
 #: 2.07 (1), 1.24 (4 points, stride 8), 1.64 (4 points, stride 4), which the model gives within 3 %
 COST_FIXED, COST_PER_POINT = 4.4, 1.35
+#: a sphere cone that traces m of its 3 sub-cones costs COST_PER_CONE + COST_PER_SUB_CONE x m sphere cones (1
+#: for all three): fitted to the CPU time per sample of m = 1 against 3 at 2 and 4 points on six configs
+#: (README, table of ideas, session 20: 0.22-0.5 of a cone for one sub-cone, 0.38 the median)
+COST_PER_CONE, COST_PER_SUB_CONE = 0.1, 0.3
 #: the pilot's seeds (fixed: the same scene gets the same variance estimates on every run)
 SEEDS = (0x5EED1, 0x5EED2)
 
 
 @dataclass(frozen=True)
 class Tuning:
-    """What the pilot chooses: the stride of the sphere of cones and the shading points per pixel sample."""
+    """What the pilot chooses: the stride of the sphere of cones, the shading points per pixel sample and the
+    sub-cones each sphere cone traces (of its 3)."""
 
     sphere_stride: int
     shading_points: int
+    sphere_sub_cones: int = 3
 
     def label(self) -> str:
-        return f"sphere_stride={self.sphere_stride}, shading_points={self.shading_points}"
+        return (f"sphere_stride={self.sphere_stride}, shading_points={self.shading_points}, "
+                f"sphere_sub_cones={self.sphere_sub_cones}")
 
 
 def relative_cost(t: Tuning, sphere_cones: int) -> float:
     """The time per pixel sample of ``t`` in units of one sphere cone: ``COST_FIXED + shading_points x
-    (COST_PER_POINT + sphere_cones / sphere_stride)`` (a point traces its share of the sphere's cones; the
-    stride rounds up, as the subsets do)."""
-    return COST_FIXED + t.shading_points * (COST_PER_POINT + math.ceil(sphere_cones / t.sphere_stride))
+    (COST_PER_POINT + sphere_cones / sphere_stride x c_m)`` (a point traces its share of the sphere's cones;
+    the stride rounds up, as the subsets do), c_m = COST_PER_CONE + COST_PER_SUB_CONE x sphere_sub_cones."""
+    c_m = COST_PER_CONE + COST_PER_SUB_CONE * t.sphere_sub_cones
+    return COST_FIXED + t.shading_points * (COST_PER_POINT + math.ceil(sphere_cones / t.sphere_stride) * c_m)
 
 
-def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool) -> list[Tuning]:
-    """The settings the pilot compares for a scene that traces the sphere of cones, ``default`` first:
-    strides 4, 2, 1 at the default's points (all of the sphere per point where its directions are the noise)
-    and 4 points with a stride of 8 or 4 (more points, as few or fewer cones each, where the scattering
-    depth is); only the settings the scene leaves free (``stride_free``, ``points_free``) vary."""
+def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool,
+                      sub_cones_free: bool = False) -> list[Tuning]:
+    """The settings the pilot compares for a scene that traces the sphere of cones, ``default`` first.
+
+    With the sub-cones free: one sub-cone per cone, strides 2 and 1 at the default's points (more of the
+    sphere's directions per point where they are the noise) and strides 4 and 2 at twice its points (more
+    points, where the scattering depth is): a sub-cone alone costs about 0.4 of a cone and its direction
+    is spread over the whole cone, so that more cones of one sub-cone each beat fewer of three (on six
+    configs, 4 points with stride 2 or 4 and one sub-cone took 0.75-0.90x the error^2 x time of the fixed
+    setting, 4 points with stride 4 and three 0.77-0.98x; README, table of ideas, session 20). Without:
+    strides 2 and 1 at the default's points and 8 and 4 at twice them, at its sub-cones. Only the settings
+    the scene leaves free (``stride_free``, ``points_free``, ``sub_cones_free``) vary."""
+    m = 1 if sub_cones_free else default.sphere_sub_cones
     strides = (4, 2, 1) if stride_free else (default.sphere_stride,)
-    out = [Tuning(q, default.shading_points) for q in strides]
+    if sub_cones_free and stride_free:
+        strides = (2, 1)  # stride 4 with one sub-cone: the cheapest, and the noisiest, of them
+    out = [Tuning(q, default.shading_points, m) for q in strides]
     if points_free:
         more = 2 * default.shading_points
-        out += [Tuning(q, more) for q in ((8, 4) if stride_free else (default.sphere_stride,))]
+        wider = ((4, 2) if sub_cones_free else (8, 4)) if stride_free else (default.sphere_stride,)
+        out += [Tuning(q, more, m) for q in wider]
     unique = [default]
     for c in out:
         if c not in unique:
@@ -156,5 +175,5 @@ def tune(integ, scene, sensor, candidates: list[Tuning], sphere_cones: int, pixe
     return {"chosen": chosen, "measured": measured, "grid": grid, "seconds": seconds}
 
 
-__all__ = ["COST_FIXED", "COST_PER_POINT", "MARGIN", "PILOT_PIXELS", "PILOT_SPP", "Tuning", "choose", "measure",
+__all__ = ["COST_FIXED", "COST_PER_CONE", "COST_PER_POINT", "COST_PER_SUB_CONE", "MARGIN", "PILOT_PIXELS", "PILOT_SPP", "Tuning", "choose", "measure",
            "pilot_grid", "pilot_pass", "relative_cost", "sphere_candidates", "tune"]

@@ -241,6 +241,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
         row["tuning"] = None if chosen is None else chosen.label()
         row["sphere_stride"] = None if chosen is None else chosen.sphere_stride
         row["shading_points"] = None if chosen is None else chosen.shading_points
+        row["sphere_sub_cones"] = None if chosen is None else chosen.sphere_sub_cones
         row["pilot_s"] = None if report is None else report["seconds"]
         for est, u in out["unbiased"].items():
             t_eq = equal_error_time((u["s2"], u["cpu_per_spp"]), e_obj)
@@ -334,10 +335,11 @@ def _tuning_cell(v) -> str:
     the two numbers is read by its label (``sphere_stride=q, shading_points=n``)."""
     if not v.get("tuning"):
         return "-"
-    q, n = v.get("sphere_stride"), v.get("shading_points")
+    q, n, m = v.get("sphere_stride"), v.get("shading_points"), v.get("sphere_sub_cones") or 3
     if q is None or n is None:
-        q, n = (part.split("=")[1] for part in v["tuning"].split(", "))
-    return f"stride {q}, {n} points ({v['pilot_s']:.1f} s)"
+        q, n = (part.split("=")[1] for part in v["tuning"].split(", ")[:2])
+    sub = "" if int(m) == 3 else f", {m} sub-cone{'s' if int(m) > 1 else ''}"
+    return f"stride {q}, {n} points{sub} ({v['pilot_s']:.1f} s)"
 
 
 def format_summary(rows, settings) -> str:

@@ -167,8 +167,10 @@ def test_a_tiny_evaluate_writes_its_table(tmp_path, monkeypatch):
 
 
 def test_the_pilot_cell_reads_a_row_s_stride_and_points_and_an_older_row_s_label():
-    row = {"tuning": "sphere_stride=4, shading_points=2", "sphere_stride": 8, "shading_points": 4, "pilot_s": 1.5}
-    assert bench._tuning_cell(row) == "stride 8, 4 points (1.5 s)"
+    row = {"tuning": "sphere_stride=2, shading_points=4, sphere_sub_cones=1", "sphere_stride": 2,
+           "shading_points": 4, "sphere_sub_cones": 1, "pilot_s": 1.5}
+    assert bench._tuning_cell(row) == "stride 2, 4 points, 1 sub-cone (1.5 s)"
+    assert bench._tuning_cell(dict(row, sphere_sub_cones=3)) == "stride 2, 4 points (1.5 s)"
     older = {"tuning": "sphere_stride=2, shading_points=2", "pilot_s": 3.0}
     assert bench._tuning_cell(older) == "stride 2, 2 points (3.0 s)"
     assert bench._tuning_cell({"tuning": None}) == "-"

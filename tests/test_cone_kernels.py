@@ -119,3 +119,40 @@ def test_device_table_rows_are_spacing_sigma_apart_within_a_level(spacing):
     np.testing.assert_allclose(np.diff(pos), spacing / 2 * (sigma[:-1] + sigma[1:]), rtol=1e-6)
     if spacing > 2.5:
         assert spec.n_samples < 0.75 * t.specs["paper"].n_samples
+
+
+@pytest.mark.parametrize("split", [3, 7])
+def test_the_sub_cones_sampled_directions_cover_the_cone_as_its_lobe_does(split):
+    """A split cone's sampled sub-cone directions (x, y place them in their cells, a third value turns the
+    pattern), weighted by their cells' weights, are distributed over the cone as its cosine-weighted lobe:
+    the azimuth about the axis uniform and sin^2 of the polar angle uniform in [0, sin^2 theta]. Turned by x
+    itself (as before), the azimuths were not: 0.75-1.26x their mean density for split 3."""
+    import mitsuba as mi
+
+    from volcone.integrators.cone_kernels import SPLIT_TILT, cell_directions, sampled_sub_directions
+
+    theta = math.radians(30.0)
+    rng = np.random.default_rng(11)
+    u = rng.uniform(0, 1, (3, 60000)).astype(np.float32)
+    frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    c7 = math.cos(SPLIT_TILT[7] * theta)
+    weights = [1.0 / 3] * 3 if split == 3 else [1 / (1 + 6 * c7)] + [c7 / (1 + 6 * c7)] * 6
+
+    def histograms(dirs):
+        az, s2 = [], []
+        for d, w in zip(dirs, weights):
+            x, y, z = (np.array(c) for c in (d.x, d.y, d.z))
+            az.append((np.histogram(np.arctan2(y, x) % (2 * math.pi), 12, (0, 2 * math.pi))[0], w))
+            s2.append((np.histogram((x * x + y * y) / math.sin(theta) ** 2, 4, (0, 1 + 1e-6))[0], w))
+        return [sum(w * h for h, w in hs) / u.shape[1] for hs in (az, s2)]
+
+    sample = [mi.Float(u[0]), mi.Float(u[1]), mi.Float(u[2])]
+    az, s2 = histograms(sampled_sub_directions(frame, theta, split, sample))
+    se = 5 * np.sqrt(1 / 12 / u.shape[1])
+    assert np.all(np.abs(az - 1 / 12) < se), az * 12
+    assert np.all(np.abs(s2 - 1 / 4) < 5 * np.sqrt(1 / 4 / u.shape[1])), s2 * 4
+    if split == 3:  # the turn by x itself: the test sees the difference
+        old_az, _ = histograms(cell_directions(frame, theta, 3, sample[:2], sample[0] * (2 * math.pi)))
+        assert np.max(np.abs(old_az * 12 - 1)) > 0.15
+    with pytest.raises(ValueError, match="third value"):
+        sampled_sub_directions(frame, theta, split, sample[:2])

@@ -287,6 +287,27 @@ def test_a_subset_of_the_sphere_of_cones_is_unbiased():
     assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
 
 
+@pytest.mark.parametrize("config", ["bonsai_moderate", "bonsai_sky"])
+def test_one_or_two_sub_cones_of_each_sphere_cone_are_unbiased(config):
+    """sphere_sub_cones 1 and 2 (the first of each sphere cone's 3 sampled sub-cones, the split pattern
+    turned at random) estimate the image of all 3, under a constant sky and under a sky image (each
+    sub-cone weighted by the sky along its own direction): means within 0.5 %, and at most 2 % of the
+    pixels 4 standard deviations apart."""
+    import mitsuba as mi
+
+    scene = config_scene(config, res=24, volume={"downsample": 8})
+    integs = {m: mi.load_dict({"type": "gaussian_cone", "sphere_stride": 4, "shading_points": 2,
+                               "sphere_sub_cones": m, "hide_emitters": True}) for m in (1, 2, 3)}
+    runs = {m: [render_with(integs[m], scene, spp=64, seed=s) for s in (1, 2, 3)] for m in (1, 2, 3)}
+    full = np.mean(runs[3], axis=0)
+    for m in (1, 2):
+        assert abs(np.mean(runs[m]) / np.mean(runs[3]) - 1) < 0.005, (m, np.mean(runs[m]), np.mean(runs[3]))
+        a = np.mean(runs[m], axis=0)
+        sd = np.sqrt((np.var(runs[m], axis=0, ddof=1) + np.var(runs[3], axis=0, ddof=1)) / 3) + 1e-6 * full.max()
+        assert np.mean(np.abs(a - full) > 4 * sd) < 0.02, m
+    assert not np.array_equal(runs[1][0], runs[3][0])
+
+
 @pytest.mark.slow
 def test_stratified_quantiles_under_the_independent_sampler():
     """Under Mitsuba's independent sampler the pixel positions are jittered over distinct cells of the pixel

@@ -307,8 +307,9 @@ def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
     sky, against volpath (max_depth 2): a sphere cone's sub-cones toward the floor are hidden and those
     along it see the dense core beside them; tested per sub-cone (``sphere_visibility`` sub_cone) the core's
     mean is within the reference's noise, tested once per cone (``cone``, the visibility and the
-    transmittance averaged apart) it is too dark. Measured at 48x48: +0.4 % against -1.3 % (-1.9 % on the
-    faces inside the core's rim)."""
+    transmittance averaged apart) it is darker, by more than the renders' own noise (the two share the
+    reference). Measured at 48x48: +0.2 % against -0.4 % (session 20, the split pattern's turn drawn apart
+    from the sub-cones' positions; before, +0.4 % against -1.3 %)."""
     extra = {"floor": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
                        "to_world": _T()().translate([0, 0, -0.26]).scale(3)}}
     scene = floor_scene(("sky",), res=48, extra=extra)
@@ -320,7 +321,7 @@ def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
             / ref - 1 for v in ("sub_cone", "cone")}
     print(f"core ({core.sum()} px): per sub-cone {bias['sub_cone']:+.4f}, per cone {bias['cone']:+.4f} "
           f"(reference noise of the mean {noise:.4f})")
-    assert noise < 0.003 and abs(bias["sub_cone"]) < 0.008 and bias["cone"] < -0.009
+    assert noise < 0.003 and abs(bias["sub_cone"]) < 0.008 and bias["cone"] < bias["sub_cone"] - 0.003
 
 
 LAMPS = {"point": {"type": "point", "position": [0.6, -0.6, 1.2], "intensity": 3.0},

@@ -36,6 +36,19 @@ def test_the_candidates_vary_only_what_the_scene_leaves_free():
     assert {c.sphere_stride for c in both} == {1, 2, 4, 8} and {c.shading_points for c in both} == {2, 4}
     assert sphere_candidates(Tuning(2, 2), False, True) == [Tuning(2, 2), Tuning(2, 4)]
     assert sphere_candidates(Tuning(4, 3), True, False) == [Tuning(4, 3), Tuning(2, 3), Tuning(1, 3)]
+    # the sub-cones free too: one sub-cone per sphere cone, more cones or more points
+    subs = sphere_candidates(d, True, True, True)
+    assert subs == [d, Tuning(2, 2, 1), Tuning(1, 2, 1), Tuning(4, 4, 1), Tuning(2, 4, 1)]
+    assert sphere_candidates(Tuning(2, 2), False, False, True) == [Tuning(2, 2), Tuning(2, 2, 1)]
+
+
+def test_the_cost_model_prices_a_sub_cone_at_a_fraction_of_a_cone():
+    from volcone.integrators.tuning import COST_FIXED, Tuning, relative_cost
+
+    full, one = relative_cost(Tuning(4, 2), 8), relative_cost(Tuning(4, 2, 1), 8)
+    assert full == pytest.approx(COST_FIXED + 2 * (1.35 + 2)) and COST_FIXED < one < full
+    # one sub-cone of each of 4 cones: about two cones of three
+    assert relative_cost(Tuning(2, 2, 1), 8) < full < relative_cost(Tuning(1, 2, 1), 8)
 
 
 @pytest.fixture(scope="module")
@@ -46,10 +59,11 @@ def sky_scene():
 
 @pytest.mark.parametrize("sampler", ["multijitter", "independent"])
 def test_a_pilot_pass_estimates_the_rendered_pixels(sampler):
-    """The pilot's pixels are the film's: the mean of its passes over 4 seeds at the grid's pixels (every
+    """The pilot's pixels are the film's: the mean of its passes over 8 seeds at the grid's pixels (every
     2nd of a 24 x 24 film, sample positions drawn as the render draws them) agrees with the film's pixels
     (box filter) rendered with the same settings, within 4 standard deviations on all but 2 % of them and
-    0.5 % in the mean."""
+    in the mean (whose standard error, from the seeds' spread, is 0.3 % here: a fixed 0.5 % was under
+    2 of them)."""
     import mitsuba as mi
 
     from volcone.integrators.tuning import Tuning, pilot_grid, pilot_pass
@@ -65,11 +79,14 @@ def test_a_pilot_pass_estimates_the_rendered_pixels(sampler):
     assert (k, nx, ny) == (2, 12, 12)
     stratified = integ.stratified_positions(sensor)
     assert stratified == (sampler == "independent")
-    passes = np.stack([pilot_pass(integ, scene, sensor, grid, 16, s, fixed, stratified) for s in (11, 12, 13, 14)])
-    films = np.stack([render_with(integ, scene, spp=16, seed=s)[k // 2::k, k // 2::k] for s in (1, 2, 3, 4)])
+    seeds = range(8)
+    passes = np.stack([pilot_pass(integ, scene, sensor, grid, 16, 11 + s, fixed, stratified) for s in seeds])
+    films = np.stack([render_with(integ, scene, spp=16, seed=1 + s)[k // 2::k, k // 2::k] for s in seeds])
     a, b = passes.mean(0), films.mean(0)
-    assert abs(a.mean() / b.mean() - 1) < 0.005, (a.mean(), b.mean())
-    sd = np.sqrt((passes.var(0, ddof=1) + films.var(0, ddof=1)) / 4) + 1e-6 * b.max()
+    per_seed = [x.reshape(len(seeds), -1).mean(1) for x in (passes, films)]
+    se = np.sqrt(sum(np.var(m, ddof=1) for m in per_seed) / len(seeds))
+    assert abs(a.mean() - b.mean()) < 4 * se and se < 0.01 * b.mean(), (a.mean(), b.mean(), se)
+    sd = np.sqrt((passes.var(0, ddof=1) + films.var(0, ddof=1)) / len(seeds)) + 1e-6 * b.max()
     assert np.mean(np.abs(a - b) > 4 * sd) < 0.02
 
 
@@ -103,7 +120,8 @@ def test_the_pilot_runs_once_per_scene(sky_scene):
     render_with(integ, sky_scene, spp=16, seed=2)
     assert integ.builds["tuning"] == 1
     report = integ.tuning_report()
-    candidates = sphere_candidates(integ.fixed_tuning(integ_lighting(integ, sky_scene)), True, True)
+    candidates = integ.tuning_candidates(integ_lighting(integ, sky_scene))
+    assert candidates == sphere_candidates(integ.fixed_tuning(integ_lighting(integ, sky_scene)), True, True, True)
     assert report["chosen"] in candidates
     assert [m["tuning"] for m in report["measured"]] == [c.label() for c in candidates]
     assert all(m["variance"] > 0 and m["cost"] > 0 for m in report["measured"])
