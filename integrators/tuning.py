@@ -1,7 +1,8 @@
 """A reference-free pilot that tunes ``gaussian_cone``'s sampling of its lighting to the scene.
 
-How many of the sphere of cones a shading point traces (``sphere_stride``) and how many shading points a pixel
-sample takes (``shading_points``) change only the noise of the estimate, never its mean: every setting is
+How many of the sphere of cones a shading point traces (``sphere_stride``), how many of each cone's 3 sub-cones
+(``sphere_sub_cones``) and how many shading points a pixel sample takes (``shading_points``) change only the
+noise of the estimate, never its mean: every setting is
 unbiased against all cones at every scattering depth, so all have the same bias and the one of lowest
 variance x time per sample reaches a given error first. Which one that is depends on the scene: in a
 semi-transparent volume the sphere cones' directions carry most of the noise (every cone per point pays), in
@@ -75,9 +76,10 @@ def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool,
     With the sub-cones free: one sub-cone per cone, strides 2 and 1 at the default's points (more of the
     sphere's directions per point where they are the noise) and strides 4 and 2 at twice its points (more
     points, where the scattering depth is): a sub-cone alone costs about 0.4 of a cone and its direction
-    is spread over the whole cone, so that more cones of one sub-cone each beat fewer of three (on six
-    configs, 4 points with stride 2 or 4 and one sub-cone took 0.75-0.90x the error^2 x time of the fixed
-    setting, 4 points with stride 4 and three 0.77-0.98x; README, table of ideas, session 20). Without:
+    is spread over the whole cone, so that more cones of one sub-cone each beat fewer of three (on five
+    configs and a sky scene, the better of 4 points with stride 4 or 2 and one sub-cone took 0.75-0.90x the
+    error^2 x time of the fixed setting, 4 points with stride 4 and three 0.77-0.98x; engine_cut, at its
+    floor, 1.05-1.20x for all; README, table of ideas, session 20). Without:
     strides 2 and 1 at the default's points and 8 and 4 at twice them, at its sub-cones. Only the settings
     the scene leaves free (``stride_free``, ``points_free``, ``sub_cones_free``) vary."""
     m = 1 if sub_cones_free else default.sphere_sub_cones
@@ -175,5 +177,6 @@ def tune(integ, scene, sensor, candidates: list[Tuning], sphere_cones: int, pixe
     return {"chosen": chosen, "measured": measured, "grid": grid, "seconds": seconds}
 
 
-__all__ = ["COST_FIXED", "COST_PER_CONE", "COST_PER_POINT", "COST_PER_SUB_CONE", "MARGIN", "PILOT_PIXELS", "PILOT_SPP", "Tuning", "choose", "measure",
+__all__ = ["COST_FIXED", "COST_PER_CONE", "COST_PER_POINT", "COST_PER_SUB_CONE", "MARGIN", "PILOT_PIXELS",
+           "PILOT_SPP", "Tuning", "choose", "measure",
            "pilot_grid", "pilot_pass", "relative_cost", "sphere_candidates", "tune"]
