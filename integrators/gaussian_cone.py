@@ -330,7 +330,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
         traces ``sphere_sub_cones`` of its 3 sub-cones."""
         o = self.options
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
-        sub = sphere_sub_cones if kind == "sphere" and sphere_sub_cones < 3 else None
+        sub = sphere_sub_cones if kind == "sphere" else None
         return cone_transmittance(b.pyr, b.tables, kind, b.lighting.medium, p, axis, max_dist, active, kappa,
                                   o.split_near_field, b.occ, sample, o.sampled_axes, visible=visible,
                                   radiance=radiance, sub_cones=sub)
@@ -421,8 +421,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
             return self.fixed_tuning(b.lighting)
         lt = b.lighting
         # not the view: the choice follows the volume and its lighting, and a moving camera keeps it
-        emitters = lt.emitters_key or content_key(*[plugin_key(e) for e in scene.emitters()])
-        key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()), emitters,
+        key = content_key(b.key, repr(self.options), plugin_key(lt.medium.phase_function()), lt.emitters_key,
                           self.stratified_positions(sensor),
                           *[plugin_key(x) for x in surface_shapes(scene, self.plugin)])
         o = self.options

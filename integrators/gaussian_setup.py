@@ -11,7 +11,7 @@ import numpy as np
 
 from .cone_kernels import DevicePyramid, DeviceTables
 from .gaussian_options import GaussianConeOptions, ao_r_sigma, ao_split
-from .keys import content_key, plugin_key
+from .keys import content_key
 from .light_cache import LightCache
 from .lighting import Lighting
 from .medium import Box, opaque
@@ -176,7 +176,7 @@ def _light_caches(integ, scene, b: GaussianConeSetup, table_key):
             tex = cache.build("ambient", fn, 3, occupied)
             dr.eval(tex.tensor())
             return tex
-        key = content_key(cache_key, None if eye is None else eye.tolist(), fwd.tolist(), lt.env_key or plugin_key(lt.env))
+        key = content_key(cache_key, None if eye is None else eye.tolist(), fwd.tolist(), lt.env_key)
         cache.textures["ambient"] = integ.cached("ao_cache", key, build_ao)
 
 

@@ -127,7 +127,7 @@ class Lighting:
     environment; :meth:`.base.VolconeIntegrator.scene_lighting` computes and caches them). ``L_ao`` / ``L_sh``: length (world) of the ambient and shadow cones, capped at the box diagonal (nothing
     occludes beyond the box); a negative distance asks for the box diagonal, as volpath sees to the box edge.
     ``env_key`` / ``emitters_key``: content keys of the environment emitter and of all the scene's emitters
-    (:func:`~.keys.plugin_key`), computed once by whoever read the scene; None where not given.
+    (:func:`~.keys.plugin_key`), computed once per render by :meth:`.base.VolconeIntegrator.scene_lighting`.
     """
 
     def __init__(self, read: SceneRead, *, occlusion_distance: float, shadow_distance: float,

@@ -239,9 +239,8 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
         report = integ.tuning_report() if hasattr(integ, "tuning_report") else None
         chosen = None if report is None else report["chosen"]  # the pilot's, once per scene
         row["tuning"] = None if chosen is None else chosen.label()
-        row["sphere_stride"] = None if chosen is None else chosen.sphere_stride
-        row["shading_points"] = None if chosen is None else chosen.shading_points
-        row["sphere_sub_cones"] = None if chosen is None else chosen.sphere_sub_cones
+        for f in ("sphere_stride", "shading_points", "sphere_sub_cones"):
+            row[f] = None if chosen is None else getattr(chosen, f)
         row["pilot_s"] = None if report is None else report["seconds"]
         for est, u in out["unbiased"].items():
             t_eq = equal_error_time((u["s2"], u["cpu_per_spp"]), e_obj)
