@@ -152,7 +152,7 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - stratify
        - |bool|
        - Under Mitsuba's ``independent`` sampler, stratify each pixel's sample positions (jittered over
-         distinct cells of the pixel, :mod:`.render_loop`) and, with ``shading=sampled``, the quantile offset
+         distinct cells of the pixel, multi-jittered within them, :mod:`.render_loop`) and, with ``shading=sampled``, the quantile offset
          over its samples by their index (the ``multijitter`` and other stratifying samplers do both
          themselves; unbiased either way). (Default: true)
      * - opacity_length

@@ -4,11 +4,13 @@ Mitsuba's ``SamplingIntegrator.render`` draws each sample's position in its pixe
 under ``independent`` the positions of one pixel's samples are independent, and on the edges of a volume
 (where a pixel's value changes fastest) that noise is most of the image's error. :func:`render_stratified`
 is that loop with jittered positions: the pixel is cut into an m x n grid of M >= spp cells, sample s of a
-pixel sits at a uniform point of cell (a s + b) mod M, with a (a unit mod M) and b (uniform) hashed from
-the pixel and the seed. Every position is uniform in its pixel, so the estimate is unbiased; a pixel's
-samples fall into distinct cells; and the per-pixel permutation keeps the cells independent of the sample
-index s, by which the integrator stratifies its quantile offset (:meth:`PixelStrata.by_index`): without it
-the two would pair the same strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
+pixel sits in cell (a s + b) mod M, with a (a unit mod M) and b (uniform) hashed from the pixel and the
+seed, at a uniform point of the sub-cell that correlated multi-jitter gives it (:func:`jittered_offsets`:
+the positions' projections on x and on y stratified too, as Mitsuba's ``multijitter`` does). Every position
+is uniform in its pixel, so the estimate is unbiased; a pixel's samples fall into distinct cells; and the
+per-pixel permutation keeps the cells independent of the sample index s, by which the integrator
+stratifies its quantile offset (:meth:`PixelStrata.by_index`): without it the two would pair the same
+strata in every pixel (measured: 2x the error at 64 spp). Everything else follows
 Mitsuba's loop (film preparation, sensor rays, alpha, the film's filter). The integrator's ``sample`` gets
 the lanes' :class:`PixelStrata` (``strata=``) to stratify its own dimensions over a pixel's samples the same
 way, each with a permutation of its own.
@@ -24,6 +26,9 @@ import mitsuba as mi
 
 #: at most this many samples in one wavefront (Mitsuba's own limit for one pass)
 MAX_WAVEFRONT = 2 ** 32
+#: the permutations of a 2D dimension d's sub-cells are dimensions SUB_CELL_DIMS + 2 d and + 2 d + 1 (the
+#: integrator's own dimensions lie below it)
+SUB_CELL_DIMS = 64
 
 
 def strata_grid(spp: int) -> tuple[int, int]:
@@ -73,8 +78,8 @@ class PixelStrata:
 
     def uniform_2d(self, u: mi.Point2f, dim: int) -> mi.Point2f:
         """``u`` moved into cell pi(s) of the pixel's grid of cells (:func:`jittered_offsets`, with the
-        permutation of dimension ``dim``): uniform in [0, 1)^2, a pixel's samples in distinct cells of the
-        square. Stratified in 2D, which the disk of a sun's cone needs (mapped concentrically, a Latin
+        permutation of dimension ``dim``, in its multi-jittered sub-cell): uniform in [0, 1)^2, a pixel's
+        samples in distinct cells of the square and in distinct strata along each axis. Stratified in 2D, which the disk of a sun's cone needs (mapped concentrically, a Latin
         hypercube's two 1D strata leave it clumped: engine_cut's floor, scratch)."""
         p = jittered_offsets(self.pixel, self.s, self.spp, self.seed, u, dim)
         return mi.Point2f(dr.minimum(p.x, 0.99999994), dr.minimum(p.y, 0.99999994))
@@ -82,17 +87,28 @@ class PixelStrata:
 
 def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.Point2f,
                      dim: int = 0) -> mi.Vector2f:
-    """Position in its pixel, in [0, 1)^2, of sample ``s`` of ``spp`` (``u`` uniform in [0, 1)^2): the
-    point ``u`` of cell (a s + b) mod M of the :func:`strata_grid` (:func:`permuted`, dimension ``dim``:
-    0 for the positions)."""
+    """Position in its pixel, in [0, 1)^2, of sample ``s`` of ``spp`` (``u`` uniform in [0, 1)^2): in cell
+    (a s + b) mod M of the :func:`strata_grid` (:func:`permuted`, dimension ``dim``: 0 for the positions),
+    at the point ``u`` of one sub-cell, chosen as Kensler's correlated multi-jitter chooses it: x in the
+    cell's sub-column pi_x(row) of n, y in its sub-row pi_y(col) of m, pi_x and pi_y permutations of the
+    pixel's own. Then a pixel's samples also fall into distinct strata of width 1 / M along x and along y
+    (a full grid's 1D projections stratified), which a uniform point of each cell leaves to chance: under
+    ``independent`` at 16 spp (128x128, scratch) engine_moderate 0.0184 -> 0.0118, carp_sk2 0.0241 -> 0.0184,
+    the error of Mitsuba's ``multijitter`` (0.0113, 0.0178); at 64 spp foot 0.0134 -> 0.0133. The cells
+    keep their linear permutation, which pairs them with the index strata of the quantile offset as a
+    lattice (Kensler's random one there: foot 0.0143)."""
     m, n = strata_grid(spp)
     cell = permuted(pixel, s, m * n, seed, dim)
     m_u = dr.opaque(mi.UInt32, m)
     row = cell // m_u
     col = cell - row * m_u
+    sub_x = permuted(pixel, row, n, seed, SUB_CELL_DIMS + 2 * dim)
+    sub_y = permuted(pixel, col, m, seed, SUB_CELL_DIMS + 2 * dim + 1)
     # opaque: a new spp does not recompile the kernel
-    return mi.Vector2f((mi.Float(col) + u.x) * dr.opaque(mi.Float, 1.0 / m),
-                       (mi.Float(row) + u.y) * dr.opaque(mi.Float, 1.0 / n))
+    return mi.Vector2f((mi.Float(col) + (mi.Float(sub_x) + u.x) * dr.opaque(mi.Float, 1.0 / n))
+                       * dr.opaque(mi.Float, 1.0 / m),
+                       (mi.Float(row) + (mi.Float(sub_y) + u.y) * dr.opaque(mi.Float, 1.0 / m))
+                       * dr.opaque(mi.Float, 1.0 / n))
 
 
 def sensor_ray(sensor, sampler, uv: mi.Point2f):
@@ -169,5 +185,5 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     return image
 
 
-__all__ = ["MAX_WAVEFRONT", "PixelStrata", "jittered_offsets", "permuted", "render_stratified", "sensor_ray",
+__all__ = ["MAX_WAVEFRONT", "PixelStrata", "SUB_CELL_DIMS", "jittered_offsets", "permuted", "render_stratified", "sensor_ray",
            "strata_grid", "units_mod"]

@@ -35,6 +35,33 @@ def test_jittered_offsets_are_uniform_and_fill_distinct_cells(spp):
     assert spp == 1 or not np.array_equal(np.array(other.x), x) or not np.array_equal(np.array(other.y), y)
 
 
+@pytest.mark.parametrize("spp", [4, 12, 16, 64])
+def test_jittered_offsets_stratify_each_axis(spp):
+    """On a full grid (m n = spp) a pixel's positions also fall into spp distinct strata of width 1 / spp along
+    x and along y (the correlated multi-jitter of the sub-cells), and each axis is uniform over many pixels
+    (each quarter of a stratum as often as the others, within 5 standard deviations). A uniform point of each cell, the
+    rule before, fails the first: it leaves the 1D projections to chance."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from volcone.integrators.render_loop import jittered_offsets, strata_grid
+
+    m, n = strata_grid(spp)
+    assert m * n == spp
+    pixels = 4096
+    idx = dr.arange(mi.UInt32, pixels * spp)
+    pixel, s = idx // spp, idx % spp
+    rng = np.random.default_rng(1)
+    # u kept off the sub-cells' edges, where the float32 sum may round into the next stratum
+    u = mi.Point2f(*(0.001 + 0.998 * rng.random((2, pixels * spp))))
+    off = jittered_offsets(pixel, s, spp, seed=5, u=u)
+    for axis in (np.array(off.x), np.array(off.y)):
+        strata = np.floor(axis * spp).astype(int).reshape(pixels, spp)
+        assert all(len(set(c)) == spp for c in strata)
+        fine = np.bincount(np.floor(axis * 4 * spp).astype(int), minlength=4 * spp)  # uniform within strata
+        assert np.all(np.abs(fine - pixels / 4) <= 5 * np.sqrt(pixels / 4))
+
+
 def test_strata_2d_fill_distinct_cells_independent_of_the_positions():
     """PixelStrata.uniform_2d: a pixel's samples in distinct cells of the square, in another order than the
     positions' cells (dimension 0) and than another dimension's."""
