@@ -152,9 +152,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - stratify
        - |bool|
        - Under Mitsuba's ``independent`` sampler, stratify each pixel's sample positions (jittered over
-         distinct cells of the pixel, multi-jittered within them, :mod:`.render_loop`) and, with ``shading=sampled``, the quantile offset
-         over its samples by their index (the ``multijitter`` and other stratifying samplers do both
-         themselves; unbiased either way). (Default: true)
+         distinct cells of the pixel, multi-jittered within them, :mod:`.render_loop`) and, with
+         ``shading=sampled``, the quantile offset over its samples by their index (the ``multijitter`` and
+         other stratifying samplers do both themselves; unbiased either way). (Default: true)
      * - opacity_length
        - |string|
        - With ``pyramid_mode=opacity``: filter the opacity of one ``voxel`` of the base level (unit-independent)

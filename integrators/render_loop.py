@@ -79,8 +79,9 @@ class PixelStrata:
     def uniform_2d(self, u: mi.Point2f, dim: int) -> mi.Point2f:
         """``u`` moved into cell pi(s) of the pixel's grid of cells (:func:`jittered_offsets`, with the
         permutation of dimension ``dim``, in its multi-jittered sub-cell): uniform in [0, 1)^2, a pixel's
-        samples in distinct cells of the square and in distinct strata along each axis. Stratified in 2D, which the disk of a sun's cone needs (mapped concentrically, a Latin
-        hypercube's two 1D strata leave it clumped: engine_cut's floor, scratch)."""
+        samples in distinct cells of the square and in distinct strata along each axis. Stratified in 2D,
+        which the disk of a sun's cone needs (mapped concentrically, a Latin hypercube's two 1D strata leave
+        it clumped: engine_cut's floor, scratch)."""
         p = jittered_offsets(self.pixel, self.s, self.spp, self.seed, u, dim)
         return mi.Point2f(dr.minimum(p.x, 0.99999994), dr.minimum(p.y, 0.99999994))
 
@@ -92,11 +93,12 @@ def jittered_offsets(pixel: mi.UInt32, s: mi.UInt32, spp: int, seed: int, u: mi.
     at the point ``u`` of one sub-cell, chosen as Kensler's correlated multi-jitter chooses it: x in the
     cell's sub-column pi_x(row) of n, y in its sub-row pi_y(col) of m, pi_x and pi_y permutations of the
     pixel's own. Then a pixel's samples also fall into distinct strata of width 1 / M along x and along y
-    (a full grid's 1D projections stratified), which a uniform point of each cell leaves to chance: under
-    ``independent`` at 16 spp (128x128, scratch) engine_moderate 0.0184 -> 0.0118, carp_sk2 0.0241 -> 0.0184,
-    the error of Mitsuba's ``multijitter`` (0.0113, 0.0178); at 64 spp foot 0.0134 -> 0.0133. The cells
-    keep their linear permutation, which pairs them with the index strata of the quantile offset as a
-    lattice (Kensler's random one there: foot 0.0143)."""
+    (a full grid's 1D projections stratified), which a uniform point of each cell leaves to chance: the
+    default under ``independent`` (128x128, scratch) at 16 spp engine_moderate 0.0184 -> 0.0122 (Mitsuba's
+    ``multijitter``: 0.0113), engine_cut 0.0228 -> 0.0199, aneurism_sk2 0.0843 -> 0.0707; at 64 spp foot
+    0.0125 -> 0.0122. The cells keep their linear permutation, which pairs them with the index strata of
+    the quantile offset as a lattice (Kensler's random one for the cells: foot at 64 spp 0.0143 against
+    0.0133, the fixed setting)."""
     m, n = strata_grid(spp)
     cell = permuted(pixel, s, m * n, seed, dim)
     m_u = dr.opaque(mi.UInt32, m)
@@ -185,5 +187,5 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     return image
 
 
-__all__ = ["MAX_WAVEFRONT", "PixelStrata", "SUB_CELL_DIMS", "jittered_offsets", "permuted", "render_stratified", "sensor_ray",
-           "strata_grid", "units_mod"]
+__all__ = ["MAX_WAVEFRONT", "PixelStrata", "SUB_CELL_DIMS", "jittered_offsets", "permuted", "render_stratified",
+           "sensor_ray", "strata_grid", "units_mod"]

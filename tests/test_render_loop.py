@@ -37,10 +37,10 @@ def test_jittered_offsets_are_uniform_and_fill_distinct_cells(spp):
 
 @pytest.mark.parametrize("spp", [4, 12, 16, 64])
 def test_jittered_offsets_stratify_each_axis(spp):
-    """On a full grid (m n = spp) a pixel's positions also fall into spp distinct strata of width 1 / spp along
-    x and along y (the correlated multi-jitter of the sub-cells), and each axis is uniform over many pixels
-    (each quarter of a stratum as often as the others, within 5 standard deviations). A uniform point of each cell, the
-    rule before, fails the first: it leaves the 1D projections to chance."""
+    """On a full grid (m n = spp) a pixel's positions also fall into spp distinct strata of width 1 / spp
+    along x and along y (the correlated multi-jitter of the sub-cells), and each axis is uniform over many
+    pixels (each quarter of a stratum as often as the others, within 5 standard deviations). A uniform point
+    of each cell, the rule before, fails the first: it leaves the 1D projections to chance."""
     import drjit as dr
     import mitsuba as mi
 
