@@ -288,7 +288,7 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # a wide cone's near field is not its axis alone: march each sub-cone's axis, and trace the whole
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
-        near = dirs if sample is None else cell_directions(frame, theta, t.split, sample, rotation)
+        near = dirs if sample is None else sampled_sub_directions(frame, theta, t.split, sample)
         if sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
             near, dirs = near[:sub_cones], dirs[:sub_cones]
         vis = None
