@@ -127,6 +127,7 @@ def pilot_pass(integ, scene, sensor, grid: tuple[int, int, int], spp: int, seed:
     film = sensor.film()
     sampler = sensor.sampler().clone()
     sampler.set_sample_count(spp)
+    spp = int(sampler.sample_count())  # orthogonal and stratified round it (8 -> 9): a wavefront must match
     sampler.set_samples_per_wavefront(spp)
     width = nx * ny * spp
     sampler.seed(seed, width)

@@ -154,6 +154,22 @@ def test_the_pilot_runs_once_per_scene(sky_scene):
     assert ao.tuning_report() is None and "tuning" not in ao.builds
 
 
+@pytest.mark.parametrize("sampler", ["orthogonal", "stratified"])
+def test_the_pilot_runs_under_samplers_that_round_the_sample_count(sampler):
+    """Mitsuba's orthogonal and stratified samplers round a sample count to a (prime) square: the pilot's
+    passes (8 spp asked, 9 kept) render at the count the sampler keeps (before session 22 they set a
+    wavefront of 8 against 9 and the render failed), and the render after them is finite."""
+    import mitsuba as mi
+
+    scene = config_scene("bonsai_sky", res=16, volume={"downsample": 8}, camera={"sampler": sampler})
+    integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True, "pilot_pixels": 64})
+    img = render_with(integ, scene, spp=4, seed=1)
+    report = integ.tuning_report()
+    assert report is not None and integ.builds["tuning"] == 1
+    assert np.isfinite(img).all() and img.mean() > 0
+    assert all(np.isfinite(m["variance"]) and m["variance"] > 0 for m in report["measured"])
+
+
 def integ_lighting(integ, scene):
     from volcone.integrators.gaussian_setup import prepare
 
