@@ -38,6 +38,8 @@ SUN_MIN_POWER = 0.02
 #: light stays in the sky
 SUN_MAX_COUNT = 4
 
+#: Rec. 709 relative luminance weights (``volcone.images.LUMINANCE_WEIGHTS``: the integrators import nothing
+#: from the loaders' side)
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 

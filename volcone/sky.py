@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from .images import LUMINANCE_WEIGHTS as _LUMA
 from .vectors import unit
 
 __all__ = ["clear_sky", "sky_to_world", "texel_directions", "CIE_CLEAR"]
@@ -26,7 +27,6 @@ CIE_CLEAR = (-1.0, -0.32, 10.0, -3.0, 0.45)
 _ZENITH_RGB = np.array([0.30, 0.48, 0.90])
 _HORIZON_RGB = np.array([0.80, 0.85, 0.92])
 _SUN_RGB = np.array([1.0, 0.96, 0.90])
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def sky_to_world(up) -> np.ndarray:
