@@ -78,9 +78,9 @@ THRESHOLDS = {
 #: (session 9: the references of the moderate configs and of bonsai were rendered on to 0.7-1.5 % noise on the
 #: object at 256x256, since the default's errors there had come within 1.1-2.6x of their noise)
 #: session 20: vis_male's default came to 2.9x its reference's noise (0.0325 -> 0.0267 on the image, the split
-#: pattern's turn drawn apart from the sub-cones' positions); its dense reference rendered on to 1.5 % would be
-#: about 1.5 hours of volpath here (25 us a sample), not done: 2.5x there
-REF_NOISE_RATIO: dict = {("vis_male", "sampled"): 2.5}
+#: pattern's turn drawn apart from the sub-cones' positions), 2.5x allowed there; session 22: its reference
+#: (volpath_grid, 81 s for 2 % on the object) rendered on to 1.2 % (4544 spp, 188 s), and 3x again
+REF_NOISE_RATIO: dict = {}
 
 
 def _no_render(*args, **kwargs):
