@@ -124,6 +124,18 @@ def sensor_ray(sensor, sampler, uv: mi.Point2f):
     return sensor.sample_ray_differential(time, wavelength, uv, aperture)
 
 
+def wavefront_sampler(sensor, spp: int = 0):
+    """(sampler, spp): a clone of ``sensor``'s sampler set to ``spp`` samples per pixel (0: its own count),
+    all of a pixel's samples in one wavefront, and the count it keeps (``orthogonal`` and ``stratified``
+    round to a (prime) square, 8 -> 9: the wavefront must be that count). Seed it for the pass's width."""
+    sampler = sensor.sampler().clone()
+    if spp:
+        sampler.set_sample_count(int(spp))
+    spp = int(sampler.sample_count())
+    sampler.set_samples_per_wavefront(spp)
+    return sampler, spp
+
+
 def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: int = 0,
                       develop: bool = True, evaluate: bool = True, jitter: bool = True):
     """Render ``scene`` with ``integrator.sample`` as Mitsuba's ``render`` does in one pass, the positions
@@ -133,11 +145,7 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
     if isinstance(sensor, int):
         sensor = scene.sensors()[sensor]
     film = sensor.film()
-    sampler = sensor.sampler().clone()
-    if spp:
-        sampler.set_sample_count(spp)
-    spp = sampler.sample_count()
-    sampler.set_samples_per_wavefront(spp)
+    sampler, spp = wavefront_sampler(sensor, spp)
     size = film.crop_size()
     border = film.rfilter().border_size() if film.sample_border() else 0
     size = size + 2 * border
@@ -188,4 +196,4 @@ def render_stratified(integrator, scene: mi.Scene, sensor, seed: int = 0, spp: i
 
 
 __all__ = ["MAX_WAVEFRONT", "PixelStrata", "SUB_CELL_DIMS", "jittered_offsets", "permuted", "render_stratified",
-           "sensor_ray", "strata_grid", "units_mod"]
+           "sensor_ray", "strata_grid", "units_mod", "wavefront_sampler"]

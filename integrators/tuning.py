@@ -24,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .render_loop import PixelStrata, jittered_offsets, sensor_ray
+from .render_loop import PixelStrata, jittered_offsets, sensor_ray, wavefront_sampler
 
 #: pixels of the pilot's grid (at most; every k-th pixel of the film in x and y)
 PILOT_PIXELS = 4096
@@ -125,10 +125,7 @@ def pilot_pass(integ, scene, sensor, grid: tuple[int, int, int], spp: int, seed:
     ray's weight times its radiance, averaged with a box filter."""
     k, nx, ny = grid
     film = sensor.film()
-    sampler = sensor.sampler().clone()
-    sampler.set_sample_count(spp)
-    spp = int(sampler.sample_count())  # orthogonal and stratified round it (8 -> 9): a wavefront must match
-    sampler.set_samples_per_wavefront(spp)
+    sampler, spp = wavefront_sampler(sensor, spp)  # the count the sampler keeps: orthogonal's 9 for 8
     width = nx * ny * spp
     sampler.seed(seed, width)
     idx = dr.arange(mi.UInt32, width)
@@ -154,8 +151,9 @@ def pilot_pass(integ, scene, sensor, grid: tuple[int, int, int], spp: int, seed:
 
 def measure(integ, scene, sensor, tuning: Tuning, grid, stratified: bool, sphere_cones: int,
             spp: int = PILOT_SPP) -> dict:
-    """The pilot's numbers for ``tuning``: the variance of a pixel's ``spp``-sample mean (over the grid's
-    pixels and the channels, from two passes) and the cost model's time per sample."""
+    """The pilot's numbers for ``tuning``: the variance of a pixel's ``spp``-sample mean (the count the scene's
+    sampler keeps for ``spp``; over the grid's pixels and the channels, from two passes) and the cost model's
+    time per sample."""
     a = pilot_pass(integ, scene, sensor, grid, spp, SEEDS[0], tuning, stratified)
     b = pilot_pass(integ, scene, sensor, grid, spp, SEEDS[1], tuning, stratified)
     d = (a - b)[np.isfinite(a - b)]
