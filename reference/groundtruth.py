@@ -66,7 +66,8 @@ from ..images import _json_default  # numpy scalars/arrays and paths as JSON
 
 __all__ = ["Reference", "CacheError", "CacheWarning", "reference_key", "render_reference", "load_reference",
            "integrator_dict", "default_cache_root", "committed_root", "commit_reference", "list_references",
-           "object_mask", "rel_noise_object", "estimator_name", "downsample_reference", "committed_downsampled",
+           "object_mask", "rel_noise_on", "rel_noise_object", "estimator_name", "downsample_reference",
+           "committed_downsampled",
            "ESTIMATORS",
            "STATE_FILE", "MEAN_FILE", "STDERR_FILE", "META_FILE"]
 
@@ -258,6 +259,12 @@ def object_mask(mean: np.ndarray) -> np.ndarray:
     """(h, w) bool: the object, pixels whose mean over RGB exceeds 2 % of the image's 99th percentile."""
     v = np.asarray(mean, np.float64).mean(axis=-1)
     return v > OBJECT_THRESHOLD * np.percentile(v, OBJECT_PERCENTILE)
+
+
+def rel_noise_on(mean: np.ndarray, stderr: np.ndarray, mask: np.ndarray) -> float | None:
+    """:func:`_rel_noise` over the pixels of ``mask`` ((h, w) bool; None while undefined or empty)."""
+    m = np.asarray(mask, bool)
+    return _rel_noise(np.asarray(mean)[m], np.asarray(stderr)[m]) if m.any() else None
 
 
 def rel_noise_object(mean: np.ndarray, stderr: np.ndarray) -> float | None:

@@ -96,6 +96,32 @@ def test_a_wide_sweep_renders_its_drawn_film_and_names_its_draws(tmp_path):
     assert "--wide" in md and f"{r['film'][0]}x{r['film'][1]}" in md
 
 
+def test_a_seen_background_is_left_out_of_the_object_and_of_its_references_noise():
+    """The error region of a scene whose background is seen is the object of the same scene with the
+    background hidden, and the reference is rendered on until its noise there meets the target: over its
+    own image's mask (the background's bright, exact pixels in it) two scenes of ``--wide --seed 14`` read
+    0.0000 at 64 spp."""
+    from volcone.reference.groundtruth import object_mask, rel_noise_on
+    from volcone.reference.harness import default_estimator, reference_for
+    from volcone.reference.sweep import draw_configs, reference_on_object
+
+    cfg = next(c for s in range(1, 9) for c, _ in draw_configs(s, ["marschner_lobb"], wide=True, res=12)
+               if not c.lighting["hide_emitters"] and c.lighting["model"] != "shadow")  # a sky to see
+    film = tuple(cfg.camera["resolution"])
+    ref, mask, noise = reference_on_object(cfg, film, 0.1)
+    hidden = reference_for(cfg.replace(lighting={"hide_emitters": True}), resolution=film, max_spp=1 << 16,
+                           target_rel_noise=0.05, noise_region="object", estimator=default_estimator(cfg),
+                           progress=False, use_committed=False)
+    background = hidden.mean.mean(axis=-1) == 0  # no medium on the ray: the background alone
+    own = object_mask(ref.mean)
+    assert (own & background).any() and not (mask & background).any() and mask.any()
+    assert noise == rel_noise_on(ref.mean, ref.stderr, mask) and noise <= 0.1
+    # a hidden background keeps its own image's mask
+    shown = cfg.replace(lighting={"hide_emitters": True})
+    r2, m2, _ = reference_on_object(shown, film, 0.1)
+    assert np.array_equal(m2, object_mask(r2.mean))
+
+
 def test_a_wide_floor_under_a_sun_alone_has_the_sun_above_it():
     """Under the ``shadow`` model (a sun, no sky) a sun below the floor leaves nothing lit to see (the floor
     hides the box from it; a black reference): the wide draw mirrors such a sun about the floor's plane."""
