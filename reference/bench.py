@@ -160,19 +160,17 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
 
     from ..config import load_config
     from ..scene import integrator_dict, load_scene, medium_grids
-    from .groundtruth import integrator_dict as unbiased_dict, object_mask
-    from .harness import default_estimator, reference_for
+    from .groundtruth import integrator_dict as unbiased_dict
+    from .harness import default_estimator, reference_on_object
     from .metrics import relative_noise_corrected_rmse, relative_noise_corrected_rmse_on
 
     cfg = load_config(name) if cfg is None else cfg
-    ref = reference_for(cfg, resolution=(res, res), max_spp=1 << 20, target_rel_noise=ref_noise,
-                        noise_region="object", estimator=default_estimator(cfg), progress=progress)
-    mask = object_mask(ref.mean)
+    ref, mask, ref_noise_on = reference_on_object(cfg, (res, res), ref_noise, progress, max_spp=1 << 20)
     sigma_t, albedo, world = medium_grids(cfg)
     hide = bool(cfg.lighting["hide_emitters"])
     out = {"config": name, "model": cfg.lighting["model"], "res": res, "sampler": cfg.camera["sampler"],
            "ref_spp": ref.meta["spp"], "ref_estimator": ref.meta.get("estimator"),
-           "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "ref_downsampled": bool(ref.meta.get("downsampled_from")),
+           "ref_rel_noise_fg": ref_noise_on, "ref_downsampled": bool(ref.meta.get("downsampled_from")),
            "max_optical_depth": max_optical_depth(sigma_t, world), "grid_bytes": sigma_t.nbytes + albedo.nbytes,
            "variants": [], "unbiased": {}, "refused": []}
 

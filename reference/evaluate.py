@@ -19,10 +19,9 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
     from ..config import load_config
     from ..images import atomic_write, write_png
     from ..render import render_config
-    from .harness import default_estimator, reference_for
+    from .harness import reference_on_object
     from .results_file import ConfigRows
     from .figures import side_by_side
-    from .groundtruth import object_mask
     from .metrics import all_metrics, relative_noise_corrected_rmse_on
 
     out = Path(out)
@@ -36,11 +35,10 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
         cfg = load_config(name)
         if downsample > 1:
             cfg = cfg.replace(volume={"downsample": downsample})
-        ref = reference_for(cfg, resolution=(res, res), max_spp=ref_spp, target_rel_noise=ref_noise,
-                            noise_region="object", estimator=default_estimator(cfg), progress=progress)
+        ref, mask, ref_noise_on = reference_on_object(cfg, (res, res), ref_noise, progress, max_spp=ref_spp)
         img, first, warm = render_config(cfg, "gaussian_cone", spp=spp, resolution=(res, res), params=params)
         m = all_metrics(img, ref.mean, ref.stderr)
-        m["rel_rmse_object"] = relative_noise_corrected_rmse_on(img, ref.mean, ref.stderr, object_mask(ref.mean))
+        m["rel_rmse_object"] = relative_noise_corrected_rmse_on(img, ref.mean, ref.stderr, mask)
         side_by_side([img, ref.mean], ["gaussian_cone", f"volpath {ref.meta['spp']} spp"],
                      out / f"{cfg.name}_compare.png", reference=ref.mean, ref_stderr=ref.stderr)
         write_png(out / f"{cfg.name}_gaussian_cone.png", img)
@@ -48,7 +46,7 @@ def evaluate(configs, res=256, spp=16, ref_spp=65536, ref_noise=0.02, downsample
                "volpath_s": ref.meta["time_s"], "volpath_spp": ref.meta["spp"],
                "ref_rel_noise": m["ref_rel_noise"], "rel_rmse": m["rel_rmse"],
                "rel_rmse_corrected": m["rel_rmse_corrected"], "rel_rmse_object": m["rel_rmse_object"],
-               "ref_rel_noise_fg": ref.meta.get("rel_noise_fg"), "flip": m["flip"], "ciede2000": m["ciede2000"]}
+               "ref_rel_noise_fg": ref_noise_on, "flip": m["flip"], "ciede2000": m["ciede2000"]}
         results.add(row)
         if progress:
             print(f"{name}: rel RMSE {row['rel_rmse_corrected']:.3f} (corrected), gaussian_cone warm "

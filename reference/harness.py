@@ -10,7 +10,12 @@ from volcone.config import DEFAULTS, Config
 _LATER_TRANSFER_KEYS = ("paraview", "paraview_name", "unit_distance", "auto")
 _LATER_LIGHTING_KEYS = ("point_light", "sky")
 
-__all__ = ["reference_payload", "reference_for", "default_estimator", "scaled_keys"]
+__all__ = ["reference_payload", "reference_for", "default_estimator", "scaled_keys", "object_region",
+           "reference_on_object", "REGION_NOISE"]
+
+#: the relative noise on the object of the reference that places the object of a scene whose background is
+#: seen (:func:`object_region`): it only places the 2 % threshold
+REGION_NOISE = 0.05
 
 
 def default_estimator(cfg: Config) -> str:
@@ -82,3 +87,41 @@ def reference_for(cfg: Config, resolution=None, max_spp=None, spp_per_batch=None
         spp_per_batch=spp_per_batch, max_spp=max_spp, target_rel_noise=target_rel_noise,
         max_time_s=max_time_s, hide_emitters=hide, progress=progress,
         estimator=estimator, noise_region=noise_region, committed=committed_root() if use_committed else None)
+
+
+def object_region(cfg: Config, ref_mean, resolution, estimator: str, progress=False, use_committed=True):
+    """(h, w) bool: the pixels a scene's error is measured on, :func:`~.groundtruth.object_mask` of its
+    reference; for a scene whose background is seen, of the same scene with the background hidden (its
+    reference rendered to :data:`REGION_NOISE`): the background's own pixels (exact for any estimator,
+    and bright) are otherwise most of the mask and dilute the error (two scenes of ``volcone sweep --wide
+    --seed 14`` read 0.0000 at 64 spp that way)."""
+    from .groundtruth import object_mask
+
+    if cfg.lighting["hide_emitters"]:
+        return object_mask(ref_mean)
+    hidden = reference_for(cfg.replace(lighting={"hide_emitters": True}), resolution=resolution,
+                           max_spp=1 << 16, target_rel_noise=REGION_NOISE, noise_region="object",
+                           estimator=estimator, progress=progress, use_committed=use_committed)
+    return object_mask(hidden.mean)
+
+
+def reference_on_object(cfg: Config, resolution, ref_noise: float, progress=False, max_spp: int = 1 << 18,
+                        use_committed=True):
+    """(reference, mask, its noise there): ``cfg``'s reference, rendered on (cached) until its relative
+    noise on :func:`object_region` is at most ``ref_noise``. The harness stops a reference by its noise
+    over :func:`~.groundtruth.object_mask` of its own image, which for a seen background holds the
+    background too: its target is lowered by the ratio of the two noises (both fall as 1 / sqrt(spp))."""
+    from .groundtruth import rel_noise_on
+
+    est = default_estimator(cfg)
+    target = ref_noise
+    for _ in range(4):
+        ref = reference_for(cfg, resolution=resolution, max_spp=max_spp, target_rel_noise=target,
+                            noise_region="object", estimator=est, progress=progress, use_committed=use_committed)
+        mask = object_region(cfg, ref.mean, resolution, est, progress, use_committed)
+        noise = rel_noise_on(ref.mean, ref.stderr, mask)
+        if noise is None or ref_noise is None or noise <= ref_noise or int(ref.meta["spp"]) >= max_spp:
+            break
+        diluted = ref.meta.get("rel_noise_fg") or target  # the noise its own stopping rule measures
+        target = min(target, diluted) * 0.97 * ref_noise / noise
+    return ref, mask, noise

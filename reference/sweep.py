@@ -19,8 +19,8 @@ to ``ref_noise`` relative noise on the object and cached.
 Per scene and spp it records the relative RMSE on the object corrected for the reference's noise
 (:func:`~.metrics.relative_noise_corrected_rmse_on`) and the mean signed error on the object (the bias, as a
 fraction of the reference's mean there: :func:`~.metrics.relative_bias_on`). Where the background is seen,
-"the object" is that of the same scene with the background hidden (:func:`object_region`), and the reference
-is rendered on until its noise there meets ``ref_noise`` (:func:`reference_on_object`). Writes
+"the object" is that of the same scene with the background hidden, and the reference is rendered on until
+its noise there meets ``ref_noise`` (:func:`~.harness.reference_on_object`). Writes
 ``sweep.json`` (resumable per scene) and ``sweep.md`` under ``reference/results/sweep/seed<seed>/``
 (``wide/seed<seed>/`` for the wide draws).
 """
@@ -36,9 +36,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "sweep"
 DEPTHS = (25.0, 40.0, 60.0, 80.0)
 #: the references' relative noise on the object, rendered here (``volcone bench --sweep`` too)
 REF_NOISE = 0.012
-#: the relative noise on the object of the reference that defines the object of a scene whose background is
-#: seen (:func:`object_region`): it only places the 2 % threshold
-REGION_NOISE = 0.05
 #: the kinds of draw beside the plain one, in the order of their result folders and command flags
 DRAW_FLAGS = ("wide", "bands", "lamps", "skies")
 MODELS = ("ao", "shadow", "both")
@@ -250,45 +247,6 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
             _drawn_tables(seed, order, wide, res, bands, lamps, skies) if ds in wanted]
 
 
-def object_region(cfg, ref_mean, film, estimator, progress=False):
-    """(h, w) bool: the pixels a scene's error is measured on, :func:`~.groundtruth.object_mask` of its
-    reference; for a scene whose background is seen, of the same scene with the background hidden (its
-    reference rendered to :data:`REGION_NOISE`): the background's own pixels (exact for any estimator,
-    and bright) are otherwise most of the mask and dilute the error (two scenes of ``--wide --seed 14``
-    read 0.0000 at 64 spp that way)."""
-    from .groundtruth import object_mask
-    from .harness import reference_for
-
-    if cfg.lighting["hide_emitters"]:
-        return object_mask(ref_mean)
-    hidden = reference_for(cfg.replace(lighting={"hide_emitters": True}), resolution=film, max_spp=1 << 16,
-                           target_rel_noise=REGION_NOISE, noise_region="object", estimator=estimator,
-                           progress=progress, use_committed=False)
-    return object_mask(hidden.mean)
-
-
-def reference_on_object(cfg, film, ref_noise, progress=False, max_spp=1 << 18):
-    """(reference, mask, its noise there): ``cfg``'s reference, rendered on (cached) until its relative
-    noise on :func:`object_region` is at most ``ref_noise``. The harness stops a reference by its noise
-    over :func:`~.groundtruth.object_mask` of its own image, which for a seen background holds the
-    background too: its target is lowered by the ratio of the two noises (both fall as 1 / sqrt(spp))."""
-    from .groundtruth import rel_noise_on
-    from .harness import default_estimator, reference_for
-
-    est = default_estimator(cfg)
-    target = ref_noise
-    for _ in range(4):
-        ref = reference_for(cfg, resolution=film, max_spp=max_spp, target_rel_noise=target, noise_region="object",
-                            estimator=est, progress=progress, use_committed=False)
-        mask = object_region(cfg, ref.mean, film, est, progress)
-        noise = rel_noise_on(ref.mean, ref.stderr, mask)
-        if noise is None or noise <= ref_noise or int(ref.meta["spp"]) >= max_spp:
-            break
-        diluted = ref.meta.get("rel_noise_fg") or target  # the noise its own stopping rule measures
-        target = min(target, diluted) * 0.97 * ref_noise / noise
-    return ref, mask, noise
-
-
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_NOISE, params=None, out=None,
           resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
@@ -299,6 +257,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_N
     from ..images import atomic_write
     from ..render import render_timed
     from ..scene import integrator_dict, load_scene
+    from .harness import reference_on_object
     from .metrics import relative_bias_on, relative_noise_corrected_rmse_on
     from .results_file import ConfigRows
 
@@ -313,7 +272,7 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_N
         if cfg.name in results.done:
             continue
         film = tuple(cfg.camera["resolution"]) if wide else (res, res)
-        ref, mask, ref_noise_on = reference_on_object(cfg, film, ref_noise, progress)
+        ref, mask, ref_noise_on = reference_on_object(cfg, film, ref_noise, progress, use_committed=False)
         if not mask.any():
             raise ValueError(f"volcone sweep: scene {cfg.name}: its reference is black (nothing lit is seen "
                              f"from camera {cfg.camera}); accepted: scenes whose object is visible")

@@ -103,12 +103,13 @@ def test_a_seen_background_is_left_out_of_the_object_and_of_its_references_noise
     0.0000 at 64 spp."""
     from volcone.reference.groundtruth import object_mask, rel_noise_on
     from volcone.reference.harness import default_estimator, reference_for
-    from volcone.reference.sweep import draw_configs, reference_on_object
+    from volcone.reference.harness import reference_on_object
+    from volcone.reference.sweep import draw_configs
 
     cfg = next(c for s in range(1, 9) for c, _ in draw_configs(s, ["marschner_lobb"], wide=True, res=12)
                if not c.lighting["hide_emitters"] and c.lighting["model"] != "shadow")  # a sky to see
     film = tuple(cfg.camera["resolution"])
-    ref, mask, noise = reference_on_object(cfg, film, 0.1)
+    ref, mask, noise = reference_on_object(cfg, film, 0.1, use_committed=False)
     hidden = reference_for(cfg.replace(lighting={"hide_emitters": True}), resolution=film, max_spp=1 << 16,
                            target_rel_noise=0.05, noise_region="object", estimator=default_estimator(cfg),
                            progress=False, use_committed=False)
@@ -118,7 +119,7 @@ def test_a_seen_background_is_left_out_of_the_object_and_of_its_references_noise
     assert noise == rel_noise_on(ref.mean, ref.stderr, mask) and noise <= 0.1
     # a hidden background keeps its own image's mask
     shown = cfg.replace(lighting={"hide_emitters": True})
-    r2, m2, _ = reference_on_object(shown, film, 0.1)
+    r2, m2, _ = reference_on_object(shown, film, 0.1, use_committed=False)
     assert np.array_equal(m2, object_mask(r2.mean))
 
 
