@@ -269,10 +269,7 @@ def rel_noise_on(mean: np.ndarray, stderr: np.ndarray, mask: np.ndarray) -> floa
 
 def rel_noise_object(mean: np.ndarray, stderr: np.ndarray) -> float | None:
     """:func:`_rel_noise` over the pixels of :func:`object_mask` (None while undefined)."""
-    m = object_mask(mean)
-    if not m.any():
-        return None
-    return _rel_noise(np.asarray(mean)[m], np.asarray(stderr)[m])
+    return rel_noise_on(mean, stderr, object_mask(mean))
 
 
 def _state_rel_noise(state: _State, region: str = "image") -> float | None:

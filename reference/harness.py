@@ -107,21 +107,30 @@ def object_region(cfg: Config, ref_mean, resolution, estimator: str, progress=Fa
 
 def reference_on_object(cfg: Config, resolution, ref_noise: float, progress=False, max_spp: int = 1 << 18,
                         use_committed=True):
-    """(reference, mask, its noise there): ``cfg``'s reference, rendered on (cached) until its relative
-    noise on :func:`object_region` is at most ``ref_noise``. The harness stops a reference by its noise
-    over :func:`~.groundtruth.object_mask` of its own image, which for a seen background holds the
-    background too: its target is lowered by the ratio of the two noises (both fall as 1 / sqrt(spp))."""
+    """(reference, mask, its noise there): ``cfg``'s reference and :func:`object_region`, the reference
+    rendered on (cached) until its relative noise there is at most ``ref_noise``. The harness stops a
+    reference by its noise over :func:`~.groundtruth.object_mask` of its own image: the region itself where
+    the background is hidden, but for a seen background one that holds the background too, so there its
+    target is lowered by the ratio of the two noises (both fall as 1 / sqrt(spp))."""
     from .groundtruth import rel_noise_on
 
     est = default_estimator(cfg)
+
+    def rendered_to(target):
+        return reference_for(cfg, resolution=resolution, max_spp=max_spp, target_rel_noise=target,
+                             noise_region="object", estimator=est, progress=progress, use_committed=use_committed)
+
+    ref = rendered_to(ref_noise)
+    mask = object_region(cfg, ref.mean, resolution, est, progress, use_committed)  # a seen one: not ref's
+    noise = rel_noise_on(ref.mean, ref.stderr, mask)
+    if cfg.lighting["hide_emitters"] or ref_noise is None:  # its own stopping rule measured this region
+        return ref, mask, noise
     target = ref_noise
-    for _ in range(4):
-        ref = reference_for(cfg, resolution=resolution, max_spp=max_spp, target_rel_noise=target,
-                            noise_region="object", estimator=est, progress=progress, use_committed=use_committed)
-        mask = object_region(cfg, ref.mean, resolution, est, progress, use_committed)
-        noise = rel_noise_on(ref.mean, ref.stderr, mask)
-        if noise is None or ref_noise is None or noise <= ref_noise or int(ref.meta["spp"]) >= max_spp:
+    for _ in range(3):
+        if noise is None or noise <= ref_noise or int(ref.meta["spp"]) >= max_spp:
             break
         diluted = ref.meta.get("rel_noise_fg") or target  # the noise its own stopping rule measures
         target = min(target, diluted) * 0.97 * ref_noise / noise
+        ref = rendered_to(target)
+        noise = rel_noise_on(ref.mean, ref.stderr, mask)
     return ref, mask, noise

@@ -102,8 +102,7 @@ def test_a_seen_background_is_left_out_of_the_object_and_of_its_references_noise
     own image's mask (the background's bright, exact pixels in it) two scenes of ``--wide --seed 14`` read
     0.0000 at 64 spp."""
     from volcone.reference.groundtruth import object_mask, rel_noise_on
-    from volcone.reference.harness import default_estimator, reference_for
-    from volcone.reference.harness import reference_on_object
+    from volcone.reference.harness import REGION_NOISE, default_estimator, reference_for, reference_on_object
     from volcone.reference.sweep import draw_configs
 
     cfg = next(c for s in range(1, 9) for c, _ in draw_configs(s, ["marschner_lobb"], wide=True, res=12)
@@ -111,7 +110,7 @@ def test_a_seen_background_is_left_out_of_the_object_and_of_its_references_noise
     film = tuple(cfg.camera["resolution"])
     ref, mask, noise = reference_on_object(cfg, film, 0.1, use_committed=False)
     hidden = reference_for(cfg.replace(lighting={"hide_emitters": True}), resolution=film, max_spp=1 << 16,
-                           target_rel_noise=0.05, noise_region="object", estimator=default_estimator(cfg),
+                           target_rel_noise=REGION_NOISE, noise_region="object", estimator=default_estimator(cfg),
                            progress=False, use_committed=False)
     background = hidden.mean.mean(axis=-1) == 0  # no medium on the ray: the background alone
     own = object_mask(ref.mean)
