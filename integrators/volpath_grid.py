@@ -181,8 +181,11 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
         o, d = mi.Point3f(ray.o), mi.Vector3f(ray.d)
         box = mi.BoundingBox3f(g.box_min, g.box_max)
         hit, t0, t1 = box.ray_intersect(mi.Ray3f(o, d))
-        # volpath meets the medium only by entering the cube from outside
-        enters = active & hit & (t0 > 0) & (t1 > t0)
+        # volpath meets the medium by entering the cube from outside, or from its start where the sensor
+        # names the medium it is in (Mitsuba's convention; ``medium`` is the sensor's, None or null for none)
+        in_medium = mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
+        enters = active & hit & ((t0 > 0) | in_medium) & (t1 > dr.maximum(t0, 0.0))
+        t0 = dr.maximum(t0, 0.0)
         scattered, t = _delta_track(g, sampler, o, d, t0, t1, enters)
 
         L = mi.Color3f(0.0)

@@ -372,3 +372,22 @@ def test_orbit_writes_a_gif_with_one_frame_per_view(capsys, tmp_path, small_conf
     assert "'pyramid': 1" in out and "'grid': 1" in out  # built once for all the views
     with Image.open(gif) as im:
         assert im.size == (6, 4) and im.n_frames == 3
+
+
+def test_orbit_refuses_one_that_passes_into_the_box():
+    """An orbit whose circle enters the medium's (non-cubic) box at some views and not at others would
+    render those views without the sensor's medium (black): refused, naming the distance."""
+    import numpy as np
+
+    from volcone.config import load_config
+    from volcone.orbit import orbit
+    from volcone.scene import medium_grids
+
+    cfg = load_config("vis_male").replace(volume={"downsample": 8})
+    w = np.array(medium_grids(cfg)[2], float)
+    hx, hy = 0.5 * w[0], 0.5 * w[1]
+    assert abs(hx - hy) > 0.05 * max(hx, hy)  # a box longer along one horizontal axis
+    d = 0.5 * (hx + hy) / (0.5 * np.linalg.norm(w))  # inside the box along the shorter axis only
+    c = cfg.replace(camera={"azimuth": 0.0, "elevation": 0.0, "distance": float(d), "up": [0.0, 0.0, 1.0]})
+    with pytest.raises(ValueError, match=r"orbit: at camera.distance .* into and out of"):
+        orbit(c, frames=4, res=4, spp=1, progress=False)

@@ -309,3 +309,32 @@ def test_sampler_of_the_config_and_of_the_references():
     assert load_scene(cfg, resolution=(4, 4), integrator=None, sampler="independent").sensors()[0] \
         .sampler().class_name() == "IndependentSampler"
     assert reference_payload(cfg, (4, 4)) == reference_payload(ind, (4, 4))
+
+
+def test_a_camera_inside_the_box_sees_the_medium(tmp_path):
+    """A camera inside the medium's box (a fly-through): the sensor names the medium it is in, as Mitsuba
+    requires (without it every estimator's rays start in vacuum and leave the cube: a black image); volpath,
+    volpath_grid and gaussian_cone then agree on the mean, the XML renders as the dict does, and the
+    reference's cache key tells it from the black image cached before."""
+    from volcone.reference.harness import reference_payload
+
+    cfg = small(lighting={"model": "shadow"}, camera={"distance": 0.4, "fov": 70.0})
+    d = scene_dict(cfg, resolution=RES, integrator=None)
+    assert d["sensor"]["medium"] == {"type": "ref", "id": "medium"} == d["volume"]["interior"]
+    assert d["medium"]["type"] == "heterogeneous"
+    assert "medium" not in scene_dict(small(), resolution=RES, integrator=None)["sensor"]
+    means = {}
+    for integ, spp in (("volpath", 1024), ("volpath_grid", 1024), ("gaussian_cone", 64)):
+        # independent for volpath, as the references: under multijitter it gives a few NaN pixels here
+        sampler = "independent" if integ.startswith("volpath") else None
+        scene = mi.load_dict(scene_dict(cfg, spp=spp, resolution=RES, integrator=integ, sampler=sampler))
+        means[integ] = float(render(scene).mean())
+    assert means["volpath"] > 0.01
+    assert means["volpath_grid"] == pytest.approx(means["volpath"], rel=0.03)
+    assert means["gaussian_cone"] == pytest.approx(means["volpath"], rel=0.05)
+    path = write_scene_xml(cfg, tmp_path / "inside", spp=4, resolution=RES)
+    a = render(mi.load_file(str(path)))
+    b = render(mi.load_dict(scene_dict(cfg, spp=4, resolution=RES)))
+    assert a.max() > 0 and np.allclose(a, b)
+    assert reference_payload(cfg, RES)["camera"]["inside_medium"] is True
+    assert "inside_medium" not in reference_payload(small(), RES)["camera"]

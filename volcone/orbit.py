@@ -22,7 +22,7 @@ def orbit(cfg, frames=24, res=256, spp=1, params=None, out=None, progress=True):
     from tqdm.auto import tqdm
 
     from .render import render_timed
-    from .scene import camera_pose, integrator_dict, load_scene, medium_grids
+    from .scene import camera_inside, camera_pose, integrator_dict, load_scene, medium_grids
 
     if int(frames) < 1:
         raise ValueError(f"orbit: frames must be >= 1, got {frames!r}")
@@ -32,12 +32,17 @@ def orbit(cfg, frames=24, res=256, spp=1, params=None, out=None, progress=True):
     sparams = mi.traverse(scene)
     key = next(k for k in sparams.keys() if k.endswith("to_world") and "sensor" in k.lower())
     _, _, world = medium_grids(cfg)
-    images, times = [], []
+    half = [0.5 * x for x in world]
     az0 = cfg.camera["azimuth"]
+    poses = [camera_pose(cfg.replace(camera={"azimuth": az0 + 360.0 * i / frames}), world) for i in range(frames)]
+    if len({camera_inside(p[0], half) for p in poses}) > 1:  # the scene's sensor is in the medium or is not
+        raise ValueError(f"orbit: at camera.distance {cfg.camera['distance']!r} box radii the orbit passes "
+                         "into and out of the medium's box; accepted: a distance that keeps every frame "
+                         "outside the box (or every frame inside it)")
+    images, times = [], []
     with tqdm(total=frames, desc=f"orbit {cfg.name}", unit="frame", disable=not progress, leave=True) as bar:
         for i in range(frames):
-            c = cfg.replace(camera={"azimuth": az0 + 360.0 * i / frames})
-            origin, target, up = camera_pose(c, world)
+            origin, target, up = poses[i]
             sparams[key] = mi.ScalarTransform4f().look_at(origin=origin, target=target, up=up)
             sparams.update()
             t = render_timed(scene, integ, spp, seed=i)

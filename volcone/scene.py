@@ -132,6 +132,18 @@ def camera_pose(cfg: Config, world_size) -> tuple[list, list, list]:
     return origin.tolist(), target.tolist(), up.tolist()
 
 
+def camera_inside(origin, half) -> bool:
+    """Whether the camera's ``origin`` (world units) lies inside the box of half-sides ``half`` centred at 0."""
+    return bool(np.all(np.abs(np.asarray(origin, float)) < np.asarray(half, float)))
+
+
+def medium_dict(scene: dict) -> dict:
+    """The medium's dict in a :func:`scene_dict`: the box's interior, or the top-level ``medium`` it refers
+    to where the camera is inside the box."""
+    inner = scene["volume"]["interior"]
+    return scene[inner["id"]] if inner.get("type") == "ref" else inner
+
+
 def _phase_dict(li: dict) -> dict:
     cone = {"type": "cone_phase", "half_angle": li["ao_half_angle"]}
     if li["model"] == "ao":
@@ -262,6 +274,10 @@ def scene_dict(cfg: Config, spp: int = 4, resolution=None, integrator: str | Non
                                            "to_world": grid_to_world},
                                 "phase": _phase_dict(cfg.lighting)}},
     }
+    if camera_inside(origin, half):  # Mitsuba's convention: a sensor inside a medium names it, else its
+        scene["medium"] = scene["volume"].pop("interior")  # rays start in vacuum and see nothing (black)
+        scene["volume"]["interior"] = {"type": "ref", "id": "medium"}
+        scene["sensor"]["medium"] = {"type": "ref", "id": "medium"}
     scene.update(_emitter_dicts(cfg.lighting, 0.5 * float(np.linalg.norm(w)), up))
     scene.update(surface_dicts(cfg, w, up))
     if integrator is not None:
@@ -348,7 +364,9 @@ def _xml_plugin(key: str, d: dict, indent: str, defaults: dict, top: bool = Fals
     for k, v in d.items():
         if k == "type":
             continue
-        if isinstance(v, dict) and "type" in v and v["type"] != "rgb":
+        if isinstance(v, dict) and v.get("type") == "ref":
+            inner.append(f'{indent}    <ref name="{k}" id="{v["id"]}"/>')
+        elif isinstance(v, dict) and "type" in v and v["type"] != "rgb":
             inner += _xml_plugin(k, v, indent + "    ", defaults)
         else:
             inner.append(indent + "    " + _xml_property(k, v, defaults))
@@ -369,7 +387,8 @@ def dict_to_xml(scene: dict, comment: str | None = None) -> str:
         raise ConfigError(f"dict_to_xml: expected a scene dict (type 'scene'), got type {scene.get('type')!r}")
     defaults: dict = {}
     body = []
-    first = [k for k in ("integrator", "sensor") if k in scene]  # Mitsuba's own scenes start with these
+    # Mitsuba's own scenes start with these; an object that others refer to (<ref id=...>) before them
+    first = [k for k in scene if k in _referenced_ids(scene)] + [k for k in ("integrator", "sensor") if k in scene]
     for k in first + [k for k in scene if k not in first]:
         v = scene[k]
         if k == "type":
@@ -380,6 +399,15 @@ def dict_to_xml(scene: dict, comment: str | None = None) -> str:
     head = ['<scene version="3.0.0">'] + ([f"    <!-- {comment} -->"] if comment else [])
     head += [f'    <default name="{n}" value={quoteattr(str(_default_text(val)))}/>' for n, val in defaults.items()]
     return "\n".join(head + body + ["</scene>", ""])
+
+
+def _referenced_ids(d: dict) -> set:
+    """The ids of every ``{"type": "ref", "id": ...}`` nested in the dict ``d``."""
+    out = set()
+    for v in d.values():
+        if isinstance(v, dict):
+            out |= {v["id"]} if v.get("type") == "ref" else _referenced_ids(v)
+    return out
 
 
 def _default_text(v) -> str:
@@ -440,7 +468,7 @@ def write_scene_xml(cfg: Config, folder: str | Path, spp: int = 4, resolution=No
         integ[k] = XmlParam(k, v)
     grids = {}
     for name in ("sigma_t", "albedo"):
-        vol = d["volume"]["interior"][name]
+        vol = medium_dict(d)[name]
         grids[name] = vol.pop("grid")
         vol["filename"] = f"{name}.vol"
     images = {}
