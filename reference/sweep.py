@@ -37,7 +37,7 @@ DEPTHS = (25.0, 40.0, 60.0, 80.0)
 #: the references' relative noise on the object, rendered here (``volcone bench --sweep`` too)
 REF_NOISE = 0.012
 #: the kinds of draw beside the plain one, in the order of their result folders and command flags
-DRAW_FLAGS = ("wide", "bands", "lamps", "skies")
+DRAW_FLAGS = ("wide", "bands", "lamps", "skies", "inside")
 MODELS = ("ao", "shadow", "both")
 
 
@@ -85,11 +85,12 @@ def _unit(v) -> list:
     return [x / n for x in v]
 
 
-def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False, skies: bool = False) -> Path:
+def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False, skies: bool = False,
+                inside: bool = False) -> Path:
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
     draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights, ``skies/`` for the
-    sky images (nested in that order)."""
-    parts = [n for n, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies)) if on]
+    sky images, ``inside/`` for the cameras inside the box (nested in that order)."""
+    parts = [n for n, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies, inside)) if on]
     return RESULTS.joinpath(*parts, f"seed{seed}")
 
 
@@ -123,6 +124,19 @@ def draw_sky(rng: random.Random, up) -> dict:
     to_sun = math.cos(el) * (math.cos(az) * x - math.sin(az) * z) + math.sin(el) * u
     return {"model": "both", "sky": "clear", "sun_direction": [-float(c) for c in to_sun],
             "sun_irradiance": 4 * math.pi * rng.uniform(0.25, 2.0)}
+
+
+def draw_inside(rng: random.Random, dataset: str, camera: dict) -> dict:
+    """``camera`` moved inside the medium's box (a fly-through): aimed at the box's centre from 15-70 % of
+    the way to its nearest face (``distance`` in box radii, from the catalog's extent of ``dataset``), so
+    inside whatever the direction, with a field of view of 50-80 degrees."""
+    from ..volumes import catalog
+
+    e = catalog()[dataset]
+    world = [n * h for n, h in zip(e["dims_xyz"], e["spacing_xyz"])]
+    radius = 0.5 * math.sqrt(sum(x * x for x in world))
+    return {**camera, "distance": rng.uniform(0.15, 0.7) * 0.5 * min(world) / radius,
+            "target": [0.0, 0.0, 0.0], "fov": rng.uniform(50.0, 80.0)}
 
 
 def sun_elevation_deg(lighting: dict, up) -> float:
@@ -172,7 +186,7 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
 
 
 def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False, lamps: bool = False,
-                  skies: bool = False):
+                  skies: bool = False, inside: bool = False):
     """(data set, config table, optical depth, bands or None) per data set, in the order of the draws: cheap
     (no grids), so that the draws of data sets not wanted can be made just to keep the sequence. The wide
     draws and the bands come from generators of their own: the other draws stay those of earlier sweeps."""
@@ -181,10 +195,12 @@ def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False
     rng_bands = random.Random(f"bands {seed}")
     rng_lamps = random.Random(f"lamps {seed}")
     rng_skies = random.Random(f"skies {seed}")
+    rng_inside = random.Random(f"inside {seed}")
     if lamps and skies:
         raise ValueError("volcone sweep: --lamps and --skies together; accepted: one of them (a sky image "
                          "holds its sun, which a point light would replace)")
-    tag = ("w" if wide else "s") + ("b" if bands else "") + ("p" if lamps else "") + ("k" if skies else "")
+    tag = (("w" if wide else "s") + ("b" if bands else "") + ("p" if lamps else "") + ("k" if skies else "")
+           + ("i" if inside else ""))
     for i, ds in enumerate(datasets):
         depth = rng.choice(DEPTHS)
         table = scene_table(ds, rng, MODELS[(i + seed) % len(MODELS)], f"{ds}_{tag}{seed}")
@@ -197,6 +213,8 @@ def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False
         if skies:
             sky = draw_sky(rng_skies, table["camera"].get("up", [0.0, 0.0, 1.0]))
             table = {**table, "lighting": {**table["lighting"], **sky}}
+        if inside:
+            table = {**table, "camera": draw_inside(rng_inside, ds, table["camera"])}
         yield ds, table, depth, (draw_bands(rng_bands) if bands else None)
 
 
@@ -223,17 +241,18 @@ def _scaled(ds: str, table: dict, depth: float, seed: int, bands=None):
 
 
 def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
-                 lamps: bool = False, skies: bool = False) -> list:
+                 lamps: bool = False, skies: bool = False, inside: bool = False) -> list:
     """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
     with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), with ``bands``
     a banded transfer function (:func:`draw_bands`) instead of the histogram's default, with ``lamps`` a point
-    light (:func:`draw_lamp`) instead of the sun, with ``skies`` a sky image holding the sun (:func:`draw_sky`)."""
+    light (:func:`draw_lamp`) instead of the sun, with ``skies`` a sky image holding the sun (:func:`draw_sky`),
+    with ``inside`` the camera inside the box (:func:`draw_inside`)."""
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, datasets, wide, res, bands, lamps, skies)]
+            _drawn_tables(seed, datasets, wide, res, bands, lamps, skies, inside)]
 
 
 def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
-             lamps: bool = False, skies: bool = False) -> list:
+             lamps: bool = False, skies: bool = False, inside: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order, then over the configs' data sets in the catalog's order, so that a
     sweep of some of them renders the same scenes under the same names as a sweep of all, and resumes or
@@ -244,11 +263,12 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
     order = unused + [d for d in catalog() if d not in unused]
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, order, wide, res, bands, lamps, skies) if ds in wanted]
+            _drawn_tables(seed, order, wide, res, bands, lamps, skies, inside) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_NOISE, params=None, out=None,
-          resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False) -> list[dict]:
+          resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False,
+          inside=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
     rows of these scenes."""
@@ -262,11 +282,11 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_N
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    drawn = draw_for(seed, datasets, wide, res, bands, lamps, skies)  # refuses bad draws before writing
-    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps, skies)
+    drawn = draw_for(seed, datasets, wide, res, bands, lamps, skies, inside)  # refuses bad draws first
+    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps, skies, inside)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {},
-                **{f: True for f, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies)) if on}}
+                **{f: True for f, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies, inside)) if on}}
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -358,6 +378,8 @@ def add_parser(sub):
     s.add_argument("--lamps", action="store_true", help="a point light instead of the sun, 1.2-3 box radii out")
     s.add_argument("--skies", action="store_true", help="every scene under a clear sky image holding its sun "
                    "(model both), the sun 5-75 degrees up, 0.25-2x 4 pi")
+    s.add_argument("--inside", action="store_true", help="the camera inside the medium's box (a fly-through), "
+                   "aimed at its centre from 15-70 %% of the way to its nearest face, 50-80 degrees wide")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
     s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
     add_results_options(s, None, REF_NOISE, ", rendered here", what="scenes")
@@ -372,9 +394,10 @@ def _cmd(args) -> int:
     check_ref_noise(args.ref_noise)
     datasets = checked_datasets(args.datasets)
     params = parse_defines(args.define)
-    out = Path(args.out) if args.out else results_dir(args.seed, args.wide, args.bands, args.lamps, args.skies)
+    flags = {f: getattr(args, f) for f in DRAW_FLAGS}
+    out = Path(args.out) if args.out else results_dir(args.seed, **flags)
     rows = sweep(args.seed, datasets, args.res, tuple(args.spp), args.ref_noise, params, out,
-                 resume=not args.fresh, wide=args.wide, bands=args.bands, lamps=args.lamps, skies=args.skies)
+                 resume=not args.fresh, **flags)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
                               "params": params, **{f: getattr(args, f) for f in DRAW_FLAGS}}))
     return 0

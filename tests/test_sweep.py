@@ -54,6 +54,26 @@ def test_a_sweep_writes_its_rows_and_resumes_without_rendering_again(tmp_path, m
 
 
 
+def test_inside_draws_put_the_camera_in_the_box_and_keep_the_rest():
+    """``--inside``: every camera inside its medium's box (whatever the data set's extent, with or without the
+    wide draws, whose target it centres), the rest of each scene as drawn without it, and where it writes."""
+    from volcone.reference.sweep import draw_configs, results_dir
+    from volcone.scene import camera_inside, camera_pose, medium_grids
+
+    sets = ["marschner_lobb", "fuel", "stent", "aneurism"]
+    for wide in (False, True):
+        plain, inside = draw_configs(9, sets, wide=wide, res=16), draw_configs(9, sets, wide=wide, res=16, inside=True)
+        for (a, _), (b, _) in zip(plain, inside):
+            assert b.name == a.name.replace("9", "i9") and b.lighting == a.lighting and b.transfer == a.transfer
+            world = medium_grids(b)[2]
+            assert camera_inside(camera_pose(b, world)[0], [0.5 * x for x in world])
+            assert not camera_inside(camera_pose(a, world)[0], [0.5 * x for x in world])
+            assert 50.0 <= b.camera["fov"] <= 80.0 and b.camera["target"] == [0.0, 0.0, 0.0]
+            assert {k: v for k, v in b.camera.items() if k not in ("distance", "target", "fov")} == \
+                   {k: v for k, v in a.camera.items() if k not in ("distance", "target", "fov")}
+    assert results_dir(9, wide=True, inside=True).parts[-3:] == ("wide", "inside", "seed9")
+
+
 def test_wide_draws_keep_the_narrow_ones_and_draw_the_rest_of_a_config():
     from volcone.reference.sweep import ASPECTS, UPS, draw_configs
 
