@@ -45,6 +45,12 @@ def shorten(seg, kappa, sigma_t):
 UNSAID = object()
 
 
+def starts_in_medium(medium) -> mi.Bool:
+    """Per lane, whether rays start in a medium: ``medium`` as Mitsuba's render loop passes it to ``sample``
+    (the sensor's; None or a null pointer for none)."""
+    return mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
+
+
 def box_span(box, ray, active, medium=UNSAID):
     """(active, t0, t1): where the ray is inside the box (t0 >= 0).
 
@@ -56,8 +62,7 @@ def box_span(box, ray, active, medium=UNSAID):
     hit, t0, t1 = box.bbox().ray_intersect(ray)
     active = mi.Bool(active) & hit
     if medium is not UNSAID:
-        in_medium = mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
-        active &= in_medium | (t0 >= 0)
+        active &= starts_in_medium(medium) | (t0 >= 0)
     t0 = dr.maximum(t0, 0.0)
     return active & (t1 > t0), t0, t1
 

@@ -8,6 +8,7 @@ import mitsuba as mi
 import numpy as np
 
 from .lighting import env_radiance
+from .march import starts_in_medium
 from .medium import extinction
 from .scene_lighting import UnsupportedSceneError, find_medium, grid_token, medium_grid
 
@@ -183,8 +184,7 @@ class VolpathGridIntegrator(mi.SamplingIntegrator):
         hit, t0, t1 = box.ray_intersect(mi.Ray3f(o, d))
         # volpath meets the medium by entering the cube from outside, or from its start where the sensor
         # names the medium it is in (Mitsuba's convention; ``medium`` is the sensor's, None or null for none)
-        in_medium = mi.Bool(False) if medium is None else (mi.MediumPtr(medium) != None)  # noqa: E711
-        enters = active & hit & ((t0 > 0) | in_medium) & (t1 > dr.maximum(t0, 0.0))
+        enters = active & hit & ((t0 > 0) | starts_in_medium(medium)) & (t1 > dr.maximum(t0, 0.0))
         t0 = dr.maximum(t0, 0.0)
         scattered, t = _delta_track(g, sampler, o, d, t0, t1, enters)
 

@@ -27,6 +27,8 @@ def default_estimator(cfg: Config) -> str:
 
 def reference_payload(cfg: Config, resolution) -> dict:
     """Everything that changes volpath's image of a config (the cone parameters do not): the cache key's payload."""
+    from volcone.scene import medium_grids, sensor_in_medium
+
     d = cfg.to_dict()
     d.pop("cone", None)
     d.pop("reference", None)
@@ -34,20 +36,13 @@ def reference_payload(cfg: Config, resolution) -> dict:
     d.pop("paper", None)
     d["camera"]["resolution"] = list(resolution)
     d["camera"].pop("sampler", None)  # references always use the independent sampler
-    if _camera_inside(cfg):  # its scene names the medium the sensor is in (before: black, and cached so)
+    if sensor_in_medium(cfg, medium_grids(cfg)[2]):  # its scene names it (before: black, and cached so)
         d["camera"]["inside_medium"] = True
     for table, keys in (("transfer", _LATER_TRANSFER_KEYS), ("lighting", _LATER_LIGHTING_KEYS)):
         for k in keys:  # keys added after references were cached: left out at their defaults,
             if d[table].get(k) == DEFAULTS[table][k]:  # so the caches of existing configs stay valid
                 d[table].pop(k, None)
     return d
-
-
-def _camera_inside(cfg: Config) -> bool:
-    from volcone.scene import camera_inside, camera_pose, medium_grids
-
-    world = medium_grids(cfg)[2]
-    return camera_inside(camera_pose(cfg, world)[0], [0.5 * x for x in world])
 
 
 def scaled_keys(cfg: Config, resolution, factors, estimator: str, spp_per_batch: int | None = None) -> dict:

@@ -137,6 +137,12 @@ def camera_inside(origin, half) -> bool:
     return bool(np.all(np.abs(np.asarray(origin, float)) < np.asarray(half, float)))
 
 
+def sensor_in_medium(cfg: Config, world_size) -> bool:
+    """Whether ``cfg``'s camera lies inside the medium's box of size ``world_size`` (x, y, z): its scene's
+    sensor then names the medium (:func:`scene_dict`)."""
+    return camera_inside(camera_pose(cfg, world_size)[0], [0.5 * float(x) for x in world_size])
+
+
 def medium_dict(scene: dict) -> dict:
     """The medium's dict in a :func:`scene_dict`: the box's interior, or the top-level ``medium`` it refers
     to where the camera is inside the box."""
@@ -388,7 +394,8 @@ def dict_to_xml(scene: dict, comment: str | None = None) -> str:
     defaults: dict = {}
     body = []
     # Mitsuba's own scenes start with these; an object that others refer to (<ref id=...>) before them
-    first = [k for k in scene if k in _referenced_ids(scene)] + [k for k in ("integrator", "sensor") if k in scene]
+    referenced = _referenced_ids(scene)
+    first = [k for k in scene if k in referenced] + [k for k in ("integrator", "sensor") if k in scene]
     for k in first + [k for k in scene if k not in first]:
         v = scene[k]
         if k == "type":
