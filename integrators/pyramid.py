@@ -29,6 +29,14 @@ outside the box, so values near the border drop toward 0.
   crosses it sees through at e^-1 per voxel of its thickness, however dense), keeps more of its depth; a
   surface the Gaussian only partly covers is over-counted less than by extinction filtering (Jensen).
 
+Level 0 as the data (``level0="data"``). Level 0 may instead hold the extinction itself, resampled
+trilinearly to the level-0 grid (the identity where the grids coincide), unfiltered and unconverted; the
+levels above are still filtered from the filtered level 0, so their widths (``effective_sigma``) do not
+change. A cone whose first Gaussians are much narrower than its cross-section (``r_sigma`` 16, each sample
+along a sampled direction of the cone) then reads the medium as its unfiltered near field does: the
+one-voxel blur of a dense region reaches into the empty space beside it, where an eye inside the medium
+looks out through gaps (too dark, METHOD 3.1), and in opacity mode it is not mass-preserving.
+
 Separable implementation. Trilinear interpolation is a tensor product of 1D hat functions, the
 inside-box test is a product of per-axis tests, and w(k) = w1(kx) w1(ky) w1(kz). So the 343-tap
 operator factors exactly into M_z (x) M_y (x) M_x. Here M_a[o, i] = sum_k w1(k) [0 <= t <= W_a]
@@ -73,6 +81,7 @@ class Pyramid:
     - ``voxel_size_xyz``: voxel size per axis of each level (world units) = world size / dims.
     - ``sigma``: nominal sigma_l = 2^l sigma0 (world units), the width the cone table assumes.
     - ``sigma0``, ``box_min_xyz`` = (0, 0, 0), ``box_max_xyz`` = the world size, ``mode``.
+    - ``level0``: "filtered", or "data" where level 0 is the extinction itself (its width 0, not sigma0).
     """
 
     levels: list[np.ndarray]
@@ -82,6 +91,7 @@ class Pyramid:
     box_min_xyz: tuple[float, float, float]
     box_max_xyz: tuple[float, float, float]
     mode: str
+    level0: str = "filtered"
 
     @property
     def n_levels(self) -> int:
@@ -109,10 +119,13 @@ class Pyramid:
 
         Each level filters the previous one again, so the widths add in quadrature: 1, 2.24, 4.58, 9.22
         sigma0 for l = 0..3, not 2^l (METHOD 1.4 caveat). The trilinear fetches and the discrete 7-tap
-        kernel widen it a little more; :func:`measure_effective_sigma` measures it.
+        kernel widen it a little more; :func:`measure_effective_sigma` measures it. With ``level0="data"``
+        level 0 is unfiltered (0) and the levels above keep these widths.
         """
         if not 0 <= level < self.n_levels:
             raise ValueError(f"pyramid.effective_sigma: level must be in [0, {self.n_levels - 1}], got {level}")
+        if level == 0 and self.level0 == "data":
+            return 0.0  # the data itself (its trilinear reconstruction aside)
         return float(self.sigma0 * math.sqrt(sum(4.0 ** j for j in range(level + 1))))
 
 
@@ -196,7 +209,8 @@ def _level_dims(dims0_xyz: np.ndarray, n_levels: int | None) -> list[np.ndarray]
 
 
 def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = None, mode: str = "opacity",
-                  n_levels: int | None = None, sigma0: float | None = None, opacity_length: float | None = None) -> Pyramid:
+                  n_levels: int | None = None, sigma0: float | None = None, opacity_length: float | None = None,
+                  level0: str = "filtered") -> Pyramid:
     """Build the Gaussian tau_s pyramid of ``sigma_t`` (METHOD 1.4; definitions in the module docstring).
 
     Parameters
@@ -210,6 +224,10 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
     n_levels: number of levels. The default adds levels until the max dim is <= 2, at most 12.
     sigma0: level-0 Gaussian width in world units (default: base_voxel). The cone table must use the
         same sigma0.
+    opacity_length: the length (world units) whose opacity modes "opacity" and "geometric" filter
+        (default 1: one world unit, the paper's).
+    level0: "filtered" (the paper: level 0 filtered like every level) or "data" (the extinction itself,
+        resampled to the level-0 grid; the levels above unchanged). See the module docstring.
 
     Raises ValueError naming the parameter on bad input.
     """
@@ -230,6 +248,8 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
         raise ValueError(f"{where}: spacing_xyz must be 3 finite numbers > 0, got {spacing_xyz!r}")
     if mode not in ("opacity", "extinction", "geometric"):
         raise ValueError(f"{where}: mode must be 'opacity', 'extinction' or 'geometric', got {mode!r}")
+    if level0 not in ("filtered", "data"):
+        raise ValueError(f"{where}: level0 must be 'filtered' or 'data', got {level0!r}")
     if n_levels is not None and (isinstance(n_levels, bool) or not isinstance(n_levels, (int, np.integer))
                                  or not 1 <= n_levels <= MAX_LEVELS):
         raise ValueError(f"{where}: n_levels must be None or an int in [1, {MAX_LEVELS}], got {n_levels!r}")
@@ -260,11 +280,14 @@ def build_pyramid(sigma_t: np.ndarray, spacing_xyz, base_voxel: float | None = N
                   for v in filtered(-np.expm1(-tau * ol))]
         if mode == "geometric":
             values = [np.sqrt(v * e).astype(np.float32) for v, e in zip(values, filtered(tau))]
+    if level0 == "data":  # sigma 0: the 7 taps coincide, a trilinear resample (exact on the same grid)
+        values[0] = _filter(tau, world, all_dims[0], 0.0)
     return Pyramid(
         levels=values,
         voxel_size_xyz=[tuple(float(w / d) for w, d in zip(world, dims)) for dims in all_dims],
         sigma=[s0 * 2.0 ** l for l in range(len(all_dims))],
         sigma0=s0, box_min_xyz=(0.0, 0.0, 0.0), box_max_xyz=tuple(float(w) for w in world), mode=mode,
+        level0=level0,
     )
 
 

@@ -206,12 +206,35 @@ def test_effective_sigma():
         pyr.effective_sigma(4)
 
 
+@pytest.mark.parametrize("mode", ["opacity", "extinction", "geometric"])
+def test_level0_data_is_the_extinction_and_leaves_the_levels_above(mode):
+    """level0="data": level 0 is sigma_t itself on the medium's own grid, the trilinear resample of it on
+    another (checked at its voxel centres), and every coarser level is the filtered pyramid's, unchanged."""
+    rng = np.random.default_rng(4)
+    tau = rng.exponential(2.0, size=(9, 8, 10)).astype(np.float32)
+    filt = build_pyramid(tau, (1.0, 1.0, 1.0), mode=mode)
+    data = build_pyramid(tau, (1.0, 1.0, 1.0), mode=mode, level0="data")
+    assert data.level0 == "data" and filt.level0 == "filtered"
+    np.testing.assert_allclose(data.levels[0], tau, rtol=1e-6)
+    assert not np.allclose(filt.levels[0], tau, rtol=0.05)
+    for a, b in zip(data.levels[1:], filt.levels[1:]):
+        np.testing.assert_array_equal(a, b)
+    assert data.effective_sigma(0) == 0.0 and data.effective_sigma(2) == filt.effective_sigma(2)
+    coarse = build_pyramid(tau, (1.0, 1.0, 1.0), base_voxel=1.5, mode=mode, level0="data")
+    nz, ny, nx = coarse.levels[0].shape
+    v = coarse.voxel_size_xyz[0]
+    z, y, x = np.meshgrid(*[(np.arange(n) + 0.5) * v[a] - 0.5 for n, a in ((nz, 2), (ny, 1), (nx, 0))],
+                          indexing="ij")
+    expect = map_coordinates(tau.astype(float), [z, y, x], order=1, mode="nearest")
+    np.testing.assert_allclose(coarse.levels[0], expect, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("kwargs,name", [
     (dict(sigma_t=np.zeros((4, 4))), "sigma_t"), (dict(sigma_t=-np.ones((4, 4, 4))), "sigma_t"),
     (dict(sigma_t=np.full((4, 4, 4), np.inf)), "sigma_t"), (dict(spacing_xyz=(1.0, 0.0, 1.0)), "spacing_xyz"),
     (dict(spacing_xyz=(1.0, 1.0)), "spacing_xyz"), (dict(base_voxel=0.0), "base_voxel"),
     (dict(mode="alpha"), "mode"), (dict(n_levels=0), "n_levels"), (dict(n_levels=13), "n_levels"),
-    (dict(sigma0=-1.0), "sigma0"),
+    (dict(sigma0=-1.0), "sigma0"), (dict(level0="raw"), "level0"),
 ])
 def test_bad_input(kwargs, name):
     args = dict(sigma_t=np.zeros((4, 4, 4), np.float32), spacing_xyz=(1.0, 1.0, 1.0))
