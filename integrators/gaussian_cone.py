@@ -171,6 +171,13 @@ class GaussianConeIntegrator(VolconeIntegrator):
          narrow bands, whose thin dense shells opacity filtering lets a cone see through; unseen banded
          scenes at 256 spp 0.031-0.054 -> 0.011-0.027, but the configs' ramps 1.0-1.4x the error).
          (Default: preset's)
+     * - pyramid_level0
+       - |string|
+       - ``data``: the pyramid's finest level is the medium's extinction itself, as the near field reads it;
+         ``filtered``: filtered by a Gaussian of one voxel like the levels above (the paper). The levels
+         above are the same either way. With r_c = 16 sigma the first Gaussians are far narrower than the
+         cone: their blur only spreads dense matter into the gaps beside it (an eye inside a dense medium
+         saw the far field too dark, -6 %). (Default: ``sampled``: data; the others: filtered)
      * - amplitude
        - |string|
        - Per-sample factor: ``paper`` (2 (p_r sigma / r)^2) or ``unit`` (exact for homogeneous media).

@@ -35,6 +35,7 @@ class GaussianConeOptions:
     # the pyramid and the sample tables
     pyramid_mode: str = "opacity"
     opacity_length: str = "voxel"
+    pyramid_level0: str = "data"
     pyramid_resolution: int = 0
     amplitude: str = "unit"
     r_sigma: float = 16.0
@@ -73,7 +74,8 @@ PRESETS = {
     # knob. The opacity filtered is that of one voxel: the paper's data have unit voxel spacing and its
     # alpha is per unit length, which is the same there and independent of the scene's units elsewhere
     # (opacity_length="unit" keeps the per-world-unit variant).
-    "paper": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5,
+    "paper": replace(_SAMPLED, pyramid_level0="filtered", amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0,
+                     sample_spacing=2.5,
                      sphere_radiance="cone", analytic_first=True, near_field=0.0, near_min=3.0,
                      split_near_field=False, cone_sampling=False, sampled_axes=False, max_step_depth=math.inf,
                      shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
@@ -82,7 +84,8 @@ PRESETS = {
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
     # at most 0.5 optical depth, shaded at the expected scattering depth: dense surfaces are thinner than
     # a voxel. Measured against volpath it cuts the paper's error 5-9x (README, Accuracy).
-    "improved": replace(_SAMPLED, amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0, sample_spacing=2.5,
+    "improved": replace(_SAMPLED, pyramid_level0="filtered", amplitude="paper", r_sigma=2.0, sky_r_sigma=2.0,
+                        sample_spacing=2.5,
                         sphere_radiance="cone",
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
                         shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
@@ -120,11 +123,17 @@ PRESETS = {
     #     to the sky's mean radiance over each cone (ambient_selection) and the AO cone's sub-cones reading the
     #     sky along their directions, as the sphere cones' do (sphere_radiance): bonsai_sky 0.0347 -> 0.0310 at
     #     16 spp and 0.0145 -> 0.0124 at 256 at the same time.
+    # (9) the pyramid's finest level the medium's extinction itself (pyramid_level0="data"), the levels above
+    #     as before: with (4) the first Gaussians are far narrower than the cone, and their one-voxel blur only
+    #     spread dense matter onto the clear lines beside it (an eye inside hydrogen_atom's shells 0.943 ->
+    #     1.001 of volpath_grid under AO; the bias floor lower on 7 of 14 configs, e.g. synthetic 0.016 ->
+    #     0.010 on the object, backpack 0.015 -> 0.018).
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
     # scattering distribution T(t) sigma_t(t), as volpath does.
-    "accurate": replace(_SAMPLED, pyramid_mode="extinction", initial_step=0.0, r_sigma=2.0, sky_r_sigma=2.0,
+    "accurate": replace(_SAMPLED, pyramid_mode="extinction", pyramid_level0="filtered", initial_step=0.0,
+                        r_sigma=2.0, sky_r_sigma=2.0,
                         sample_spacing=2.5,
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
                         termination=1e-3, shading_points=1),
@@ -151,6 +160,7 @@ _READERS = {
     "sphere_radiance": ("choice", dict(allowed=("sub_cone", "cone"))),
     "pyramid_mode": ("choice", dict(allowed=("opacity", "extinction", "geometric"))),
     "opacity_length": ("choice", dict(allowed=("voxel", "unit"))),
+    "pyramid_level0": ("choice", dict(allowed=("data", "filtered"))),
     "pyramid_resolution": ("int", dict(lo=0, hi=1 << 14)),
     "amplitude": ("choice", dict(allowed=("paper", "unit"))),
     "r_sigma": ("float", dict(lo=0.5, hi=32.0)),

@@ -103,7 +103,7 @@ def prepare(integ, scene) -> GaussianConeSetup:
                                     sub_cone_radiance=o.env_suns and o.sphere_radiance == "sub_cone")
     grid = lighting.grid
     medium_key = content_key(grid.key, o.pyramid_resolution, o.pyramid_mode,
-                             o.opacity_length, o.empty_space_block)
+                             o.opacity_length, o.pyramid_level0, o.empty_space_block)
     voxel = float(min(grid.spacing_xyz))
 
     def build_pyramid_and_occupancy():
@@ -113,7 +113,8 @@ def prepare(integ, scene) -> GaussianConeSetup:
         # on the scene's units); "voxel": of one base voxel (the same for unit-spacing data, unit-independent)
         box = Box(grid.box_min, grid.box_max)
         pyr = build_pyramid(grid.sigma_t, grid.spacing_xyz, base_voxel=base_voxel, mode=o.pyramid_mode,
-                            opacity_length=1.0 if o.opacity_length == "unit" else base_voxel)
+                            opacity_length=1.0 if o.opacity_length == "unit" else base_voxel,
+                            level0=o.pyramid_level0)
         occ = Occupancy(grid.sigma_t, box, o.empty_space_block) if o.empty_space_block else None
         return DevicePyramid(pyr, box), occ
 

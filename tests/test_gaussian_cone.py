@@ -181,6 +181,38 @@ def test_a_camera_inside_the_box_follows_mitsubas_sensor_medium(sensor_in_medium
         assert gc.mean() == pytest.approx(vp.mean(), rel=0.05)
 
 
+@pytest.mark.slow
+def test_an_eye_inside_a_dense_real_volume_sees_the_ambient_cones_far_field_right():
+    """The camera inside hydrogen_atom's box (an unseen sweep draw, ``--wide --inside --seed 17``: 0.11 of
+    the box from its centre, 72 degrees wide, largest optical depth 80) under a 30 degree AO cone: the mean
+    within 2 % of volpath_grid's (2 x 1024 spp, its noise measured). With the pyramid's level 0 filtered by
+    a one-voxel Gaussian (``pyramid_level0=filtered``, the default before) the far field's first Gaussians
+    spread the dense shells into the gaps the eye looks out through: 0.943 of it (measured; 1.001 now)."""
+    import mitsuba as mi
+    from volcone.config import from_dict
+    from volcone.scene import scene_dict
+
+    cfg = from_dict({"name": "hydrogen_inside", "volume": {"dataset": "hydrogen_atom"},
+                     "transfer": {"kind": "opacity", "auto": True, "density_scale": 1.775},
+                     "camera": {"azimuth": 110.4, "elevation": 56.05, "distance": 0.1082, "fov": 72.25,
+                                "up": [1.0, 0.0, 0.0], "resolution": [32, 24]},
+                     "lighting": {"model": "ao", "ambient": 0.85, "ao_half_angle": 30.0, "cone_weight": 0.537},
+                     "cone": {"split": 3}}, "test")
+
+    def mean(integrator, spp, seed, sampler=None, **params):
+        d = scene_dict(cfg, spp=spp, integrator=integrator, sampler=sampler)
+        d["integrator"].update(params)
+        return float(np.asarray(mi.render(mi.load_dict(d), seed=seed)).mean())
+
+    refs = [mean("volpath_grid", 1024, seed, "independent") for seed in (3, 4)]
+    ref, noise = float(np.mean(refs)), abs(refs[0] - refs[1]) / 2 / np.mean(refs)
+    got = {level0: mean("gaussian_cone", 256, 3, pyramid_level0=level0) / ref for level0 in ("data", "filtered")}
+    print(f"\neye inside hydrogen_atom, AO: gaussian_cone / volpath_grid {got} (reference noise {noise:.4f})")
+    assert noise < 0.005
+    assert got["data"] == pytest.approx(1.0, abs=0.02)
+    assert got["filtered"] < 0.97  # the case this guards: the blur's darkening, larger than the tolerance
+
+
 @pytest.mark.parametrize("split,tol", [(3, 0.05), (7, 0.02)])
 def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
     """improved preset, optical thickness 0.5-10, half-angles 5-60 degrees (measured: split 3 within 4 %,
@@ -199,7 +231,8 @@ def test_improved_slab_within_a_few_percent_at_any_half_angle(split, tol):
 @pytest.mark.parametrize("split", [3, 7])
 def test_sampled_slab_exact_at_any_half_angle(split):
     """sampled preset (near field along random directions of the cone's cells, at least 8 sigma_0 long):
-    measured within 0.5 % for optical thickness 0.5, 2 and 10 at half-angles 5-85 degrees (with the near
+    measured within 0.5 % for optical thickness 0.5, 2 and 10 at half-angles 5-85 degrees (0.1 % with the
+    finest pyramid level unfiltered, session 25; with the near
     field of at least 3 sigma_0 the thin slab was 1.3 % off at 75 degrees and 2.8 % at 85: the far field's
     Gaussians along the sub-cone axes miss the spread of a wide cone's path lengths; along the axes, without
     cone_sampling, 7.6 % at 75 degrees with split 3)."""
@@ -339,7 +372,8 @@ def test_oblique_dense_surface_against_closed_form():
     The r_c = 4 sigma of `sampled` keeps the Gaussians inside the cone: at 70 degrees it is closer to the
     closed form than the same preset with the paper's r_c = 2 sigma; with its Gaussians along the sampled
     directions, a near field to 8 sigma_0 of radius and r_c = 8 sigma, it is within 5 % up to 80 degrees
-    (measured 0.992 0.998 0.995 0.988 0.976; 0.802 at 80 degrees before)."""
+    (measured 0.992 0.998 0.995 0.988 0.976; 0.802 at 80 degrees before; with the finest level unfiltered,
+    session 25: 0.991 0.999 1.000 1.001 1.020)."""
     from slab import half_space_ao_closed_form
 
     rows = {}
