@@ -231,7 +231,9 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - With ``sphere_stride`` > 1: a control variate for the subsets, every sphere cone's coarse pilot
          (one unsplit cone of the paper's kind along its axis, 5-7 lookups) plus the drawn cones'
          difference to it, weighted by their inverse probabilities: unbiased, 1-25 % lower error at a
-         fixed spp for 1.1-1.2x the time (README, table of ideas). (Default: false)
+         fixed spp for 1.1-1.2x the time with ``pyramid_level0=filtered`` (README, table of ideas); with the
+         unfiltered finest level (``data``, the default) the drawn cones stray further from the pilot and it
+         no longer lowers the variance (1.01-1.03x on bonsai_sky, 24x24). (Default: false)
      * - ambient_selection
        - |string|
        - How the subsets of ``sphere_stride`` and ``sky_stride`` are drawn, one cone of each q consecutive

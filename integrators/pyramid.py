@@ -33,9 +33,9 @@ Level 0 as the data (``level0="data"``). Level 0 may instead hold the extinction
 trilinearly to the level-0 grid (the identity where the grids coincide), unfiltered and unconverted; the
 levels above are still filtered from the filtered level 0, so their widths (``effective_sigma``) do not
 change. A cone whose first Gaussians are much narrower than its cross-section (``r_sigma`` 16, each sample
-along a sampled direction of the cone) then reads the medium as its unfiltered near field does: the
-one-voxel blur of a dense region reaches into the empty space beside it, where an eye inside the medium
-looks out through gaps (too dark, METHOD 3.1), and in opacity mode it is not mass-preserving.
+along a sampled direction of the cone) then reads the medium as its unfiltered near field does; filtered,
+the one-voxel blur of a dense region spreads onto the clear lines beside it, and an eye inside a dense
+medium, which looks out through such gaps, saw the far field too dark.
 
 Separable implementation. Trilinear interpolation is a tensor product of 1D hat functions, the
 inside-box test is a product of per-axis tests, and w(k) = w1(kx) w1(ky) w1(kz). So the 343-tap
