@@ -203,7 +203,7 @@ def sampled_sub_directions(frame, theta, n, sample):
 
 def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medium, p, axis, max_dist, active,
                        kappa=None, split_near=False, occ=None, sample=None, far_sampled=False, outside=False,
-                       visible=None, radiance=None, sub_cones: int | None = None):
+                       visible=None, radiance=None, sub_cones: int | None = None, axis_only=False):
     """T_Psi of METHOD 1.5-1.7: trapezoid over the sample table, split into 3 / 7 sub-cones whose
     transmittances are averaged (cosine-weighted for 7); an unfiltered near field first, if the table has one.
 
@@ -223,7 +223,12 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     not traced. ``sub_cones`` m (a split-3 cone with ``sample`` and ``split_near``): trace only the first m
     of its sub-cones, their mean its transmittance: with the pattern's turn uniform, each sub-cone's direction
     alone is distributed over the whole cone as the cone's lobe is (:func:`sampled_sub_directions`), so the
-    mean of any of them is an unbiased estimate of the mean of all three, at m / 3 of their lookups."""
+    mean of any of them is an unbiased estimate of the mean of all three, at m / 3 of their lookups.
+    ``axis_only`` (a cone split from its apex, ``split_near``): one sub-cone along the axis itself, with
+    the table's sub-cone Gaussians: where the caller has drawn the axis from the measure it integrates over
+    (a surface's sky cone, jittered over its cell of the hemisphere), one ray's near field and a sub-cone's
+    far field along it; the directions then keep the caller's distribution, where sub-cones spread about
+    the axis blur it (beyond a surface's horizon, too)."""
     t = tables.specs[name]
     theta = math.radians(t.half_angle_deg)
     frame = mi.Frame3f(axis)
@@ -289,7 +294,9 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
         # table in the final split state, each sub-cone from its own near-field depth
         dirs = sub_dirs(t.split)
         near = dirs if sample is None else sampled_sub_directions(frame, theta, t.split, sample)
-        if sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
+        if axis_only:
+            near = dirs = [axis]
+        elif sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
             near, dirs = near[:sub_cones], dirs[:sub_cones]
         vis = None
         if visible is not None:  # the ray tests first: a cone whose sub-cones the surfaces all hide is not traced

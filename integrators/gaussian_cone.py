@@ -247,8 +247,18 @@ class GaussianConeIntegrator(VolconeIntegrator):
      * - sky_stride
        - |int|
        - The same for the 12 sky cones of a surface point: 1/q of them, drawn per pixel sample by
-         ``ambient_selection``. (Default: 12, one sky cone per surface point and pixel sample; ``paper`` and
+         ``ambient_selection``. (Default: 6, two sky cones per surface point and pixel sample; ``paper`` and
          ``improved``: 1)
+     * - sky_sub_cones
+       - |int|
+       - How a surface's sky cone is traced: 3, its three sub-cones about its axis; 1, one sub-cone (the split
+         table's narrower Gaussians) along the axis itself, a direction drawn in the cone's cell of the
+         hemisphere, so that the directions keep the cells' cosine-weighted measure (the floor under a
+         slab exact at depths 0.5 and 2, against -0.2 % / +0.8 % with three). Two cones of one sub-cone
+         each cost less than one of three and spread over more of the hemisphere: with ``sky_stride`` 6 against
+         one cone of three (12), engine_cut and engine_floor at 64 spp 0.73x / 0.73x the error^2 x CPU time,
+         at 16 spp 0.86x / 0.77x, at 256 spp 0.0050 -> 0.0046 / 0.0032 -> 0.0030 (128x128, in one process). With
+         ``split_near_field`` (else 3). (Default: 1; ``paper``, ``improved`` and ``accurate``: 3)
      * - sphere_visibility
        - |string|
        - With surfaces beside the medium and ``cone_sampling``: ``sub_cone`` tests each sphere cone's

@@ -27,7 +27,8 @@ class GaussianConeOptions:
     ambient_selection: str = "radiance"
     sphere_control: bool = False
     sphere_visibility: str = "sub_cone"
-    sky_stride: int = 12
+    sky_stride: int = 6
+    sky_sub_cones: int = 1
     sun_samples: int = 2
     env_prefilter: bool = True
     env_suns: bool = True
@@ -78,7 +79,7 @@ PRESETS = {
                      sample_spacing=2.5,
                      sphere_radiance="cone", analytic_first=True, near_field=0.0, near_min=3.0,
                      split_near_field=False, cone_sampling=False, sampled_axes=False, max_step_depth=math.inf,
-                     shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
+                     shading="steps", shading_points=1, sphere_stride=1, sky_stride=1, sky_sub_cones=3),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
@@ -88,7 +89,7 @@ PRESETS = {
                         sample_spacing=2.5,
                         sphere_radiance="cone",
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
-                        shading="steps", shading_points=1, sphere_stride=1, sky_stride=1),
+                        shading="steps", shading_points=1, sphere_stride=1, sky_stride=1, sky_sub_cones=3),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
     # evaluated at up to 2, 4 or 8 points per pixel sample (by the lighting's cost,
     # gaussian_cone.points_per_sample; in proportion to the ray's opacity) at stratified
@@ -108,14 +109,15 @@ PRESETS = {
     #     cone only grazes (the half-space at 80 degrees 0.80 -> 0.98 of its closed form; 2-3x lower error
     #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate at r_c = 8 sigma, and
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
-    # (5) a quarter of the sphere of cones per shading point and one sky cone per surface point, the subset
+    # (5) a quarter of the sphere of cones per shading point and two sky cones per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces; the sphere's stride and the
     #     points per sample now chosen per scene by a pilot, sphere_stride 0 and pilot_pixels, tuning.py:
     #     0.40-0.95x the error^2 x time of the fixed 4 and 2 on 23 of 27 scenes), the sky cones at r_c = 16
     #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
     #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
-    #     in a sun's disk per surface point (sun_samples); (6) in thin blocks of the majorant grid, primary
+    #     in a sun's disk per surface point (sun_samples), each sky cone one sub-cone along its jittered axis
+    #     (sky_sub_cones: the cells' measure kept, 0.8x the error^2 x time of one cone of three); (6) in thin blocks of the majorant grid, primary
     #     steps of up to 0.1 optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
     #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
     #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
@@ -136,7 +138,7 @@ PRESETS = {
                         r_sigma=2.0, sky_r_sigma=2.0,
                         sample_spacing=2.5,
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
-                        termination=1e-3, shading_points=1),
+                        termination=1e-3, shading_points=1, sky_sub_cones=3),
 }
 
 # how each option is read and what it accepts: (Params method, keyword arguments)
@@ -154,6 +156,7 @@ _READERS = {
     "sphere_control": ("bool", {}),
     "sphere_visibility": ("choice", dict(allowed=("cone", "sub_cone"))),
     "sky_stride": ("int", dict(lo=1, hi=64)),
+    "sky_sub_cones": ("int", dict(allowed=(1, 3))),
     "sun_samples": ("int", dict(lo=1, hi=16)),
     "env_prefilter": ("bool", {}),
     "env_suns": ("bool", {}),

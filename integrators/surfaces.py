@@ -145,7 +145,8 @@ class SurfaceLighting:
     the cones traced from a surface point, and their direct lighting. See the module docstring."""
 
     def __init__(self, surf_scene, lighting, tables, cone_T, *, n_sky: int, sun_half_angles: list,
-                 sky_half_angle_deg: float, reach_max: float, sun_samples: int = 1, light_half_angle: float = 0.1):
+                 sky_half_angle_deg: float, reach_max: float, sun_samples: int = 1, light_half_angle: float = 0.1,
+                 sky_sub_cones: int = 3):
         self.scene, self.lighting, self.tables, self.cone_T = surf_scene, lighting, tables, cone_T
         self.n_sky, self.sun_half_angles, self.sky_half_angle_deg = n_sky, sun_half_angles, sky_half_angle_deg
         box = lighting.box
@@ -153,6 +154,7 @@ class SurfaceLighting:
         self.centre = mi.Point3f(*(opaque(x) for x in c))
         self.radius = float(0.5 * np.linalg.norm(np.subtract(box.max_xyz, box.min_xyz)))
         self.reach_max, self.sun_samples, self.light_half_angle = reach_max, sun_samples, light_half_angle
+        self.sky_sub_cones = sky_sub_cones
 
     # ------------------------------------------------------------ rays
 
@@ -254,8 +256,11 @@ class SurfaceLighting:
             f = bsdf.eval(ctx, si, si.to_local(d), active)
             lit = active & (dr.max(f) > 0)
             lit &= self.visible(si.spawn_ray(d), lit)
-            # the axis is a random direction of its cell: its near field needs no direction drawn in the cone
-            T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None)
+            # the axis is a random direction of its cell: its near field needs no direction drawn in the cone;
+            # with one sub-cone it runs along the axis itself (the cells' measure, exact on a slab: sub-cones
+            # turned about it reach beyond the horizon, +2.5 % on the floor under a slab of depth 2)
+            T = self.cone_T("surface_sky", si.p, d, self.reach(si.p, d, self.sky_half_angle_deg, lit), lit, None,
+                            axis_only=self.sky_sub_cones == 1)
             f_over_cos = f / dr.maximum(d_loc.z, 1e-6)  # the cell's pi / n is cosine-weighted already
             return dr.select(lit, w * f_over_cos * lt.cone_radiance("surface_sky", d, lit) * T, 0.0)
 
@@ -343,20 +348,21 @@ def surface_setup(integ, scene, b, n_sky: int = SKY_CONES):
 
     tables = integ.cached("surface_tables", table_key, build_tables)
     if o.emission_absorption:  # the benchmark floor: no lighting computation, surfaces lit unoccluded
-        def cone_T(kind, p, axis, max_dist, active, sample):
+        def cone_T(kind, p, axis, max_dist, active, sample, axis_only=False):
             return mi.Float(1.0)
     else:
         kappa = opaque(o.max_step_depth) if math.isfinite(o.max_step_depth) else None
 
-        def cone_T(kind, p, axis, max_dist, active, sample):
+        def cone_T(kind, p, axis, max_dist, active, sample, axis_only=False):
             # the apex may be outside the box: the near field runs inside it only (Mitsuba's grids clamp
             # their lookups to the edge voxels, volpath's medium is the cube's interior), where the
             # occupancy's blocks are the points' own, so that it leaps over empty ones
             return cone_transmittance(pyr, tables, kind, lt.medium, p, axis, max_dist, active, kappa,
-                                      o.split_near_field, b.occ, sample, o.sampled_axes, outside=True)
+                                      o.split_near_field, b.occ, sample, o.sampled_axes, outside=True,
+                                      axis_only=axis_only)
     return SurfaceLighting(surf_scene, lt, tables, cone_T, n_sky=n_sky, sun_half_angles=sun_ha,
                            sky_half_angle_deg=sky_ha, reach_max=reach_max, sun_samples=o.sun_samples,
-                           light_half_angle=o.shadow_min_angle)
+                           light_half_angle=o.shadow_min_angle, sky_sub_cones=o.sky_sub_cones)
 
 
 __all__ = ["SKY_CONES", "SurfaceLighting", "surface_shapes", "surface_setup", "sky_direction"]

@@ -153,9 +153,10 @@ def selected_ablations(ablations) -> list:
 
 
 def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, progress=True,
-                 samplers=SAMPLERS, cfg=None):
+                 samplers=SAMPLERS, cfg=None, params=None):
     """One config's rows (see the module docstring): ``name`` a config's name or TOML path, or with ``cfg``
-    (a :class:`~volcone.config.Config`, e.g. a scene `volcone sweep` draws) that config, under ``name``."""
+    (a :class:`~volcone.config.Config`, e.g. a scene `volcone sweep` draws) that config, under ``name``;
+    ``params`` (gaussian_cone parameters, ``-D``) under every gaussian_cone row, an ablation's over them."""
     import mitsuba as mi
 
     from ..config import load_config
@@ -204,7 +205,8 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
                                                   for p in pts), flush=True)
 
     mid = spp_list[len(spp_list) // 2]
-    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", emission_absorption=True))
+    given = dict(params or {})
+    ea = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **{**given, "emission_absorption": True}))
     _timed(scene_for(None), ea, mid)
     t = _warm(scene_for(None), ea, mid)
     out["ea"] = {"spp": mid, "cpu_s": t.cpu_seconds, "wall_s": t.seconds,
@@ -215,7 +217,7 @@ def bench_config(name, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=
         try:
             if key not in integs:
                 _fresh_kernels()
-                integs[key] = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **params))
+                integs[key] = mi.load_dict(integrator_dict(cfg, "gaussian_cone", **{**given, **params}))
             integ, scene = integs[key], scene_for(sampler)
             first = _timed(scene, integ, spp, compile_time=True)
         except Exception as e:  # an ablation this scene refuses (e.g. light_cache with surfaces): listed, skipped
@@ -287,9 +289,9 @@ def _best(out):
 
 
 def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False, out=RESULTS, resume=True,
-        progress=True, samplers=SAMPLERS):
+        progress=True, samplers=SAMPLERS, params=None):
     """Bench ``configs`` (names or TOML paths, or :class:`~volcone.config.Config` objects, each under its
-    name) into ``out``."""
+    name) into ``out``, with the gaussian_cone parameters ``params`` (``-D``) under every row of it."""
     from ..config import Config
     from ..images import atomic_write
     from .results_file import ConfigRows
@@ -306,6 +308,8 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
                 "unbiased": {k: list(v) for k, v in UNBIASED.items()}, "format": 2}
     if samplers != SAMPLERS:  # the files of runs without extra samplers stay valid
         settings["samplers"] = list(samplers)
+    if params:  # as are those of runs without -D
+        settings["params"] = dict(params)
     given = {(c.name if isinstance(c, Config) else c): (c if isinstance(c, Config) else None) for c in configs}
     results = ConfigRows(out / "bench.json", settings, list(given), resume)
     for name, cfg in given.items():
@@ -314,7 +318,7 @@ def run(configs, res=256, spp_list=DEFAULT_SPP, ref_noise=0.02, ablations=False,
         if progress:
             print(f"bench {name} ({res}x{res}):", flush=True)
         results.add(bench_config(name, res, spp_list, ref_noise, ablations, progress=progress, samplers=samplers,
-                                 cfg=cfg))
+                                 cfg=cfg, params=params))
     rows = results.write()
     md = format_summary(rows, settings)
     with atomic_write(out / "bench.md") as tmp:
@@ -344,7 +348,9 @@ def format_summary(rows, settings) -> str:
     ests = list(UNBIASED)
     extra = [x for x in s.get("samplers", SAMPLERS) if x not in SAMPLERS]
     names = ["config sampler", "independent"] + extra
-    lines = [f"Settings: {s['res']}x{s['res']}; gaussian_cone default at {s['spp']} spp; errors on the object against "
+    given = "".join(f" {k}={v}" for k, v in s.get("params", {}).items())
+    lines = [f"Settings: {s['res']}x{s['res']}; gaussian_cone default{' with' + given if given else ''} at {s['spp']} "
+             "spp; errors on the object against "
              f"references with at most {s['ref_noise']} relative noise there, corrected for it; times are CPU "
              "seconds of the process (all threads), one run on this machine.", "",
              "Equal-error speedup of the default preset over each unbiased estimator (best over the spp; "
@@ -474,6 +480,8 @@ def add_parser(sub):
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
+    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
+                   help="gaussian_cone parameter, under every row (an ablation's own over it)")
     add_results_options(s, RESULTS, CONFIG_REF_NOISE,
                         f": the committed ones; {SWEEP_REF_NOISE} with --sweep, rendered here")
     s.set_defaults(func=_cmd, ref_noise=None)  # None: by --sweep
@@ -482,12 +490,13 @@ def add_parser(sub):
 def _cmd(args) -> int:
     from .. import set_variant
     from ..config import list_configs
-    from ..options import check_ref_noise
+    from ..options import check_ref_noise, parse_defines
 
     ref_noise = args.ref_noise
     if ref_noise is None:
         ref_noise = CONFIG_REF_NOISE if args.sweep is None else SWEEP_REF_NOISE
     check_ref_noise(ref_noise)
+    params = parse_defines(args.define)
     set_variant(args.variant)
     configs, out = args.configs or list_configs(), args.out
     if args.skies and args.sweep is None:
@@ -501,6 +510,6 @@ def _cmd(args) -> int:
                 ref_noise=ref_noise, out=out, resume=not args.fresh,
                 # --ablations alone: all of them; with labels: those; absent: none
                 ablations=True if args.ablations == [] else (args.ablations or False),
-                samplers=tuple(args.samplers))
+                samplers=tuple(args.samplers), params=params)
     print(md)
     return 0

@@ -258,6 +258,7 @@ XML_CASES = [
     ("integrator", "gaussian_cone", '<string name="split" value="3"/>', ["split='3'", "accepted"]),
     ("integrator", "gaussian_cone", '<float name="split" value="3.5"/>', ["split=3.5", "accepted"]),
     ("integrator", "gaussian_cone", '<integer name="shadow_split" value="2"/>', ["shadow_split=2", "accepted"]),
+    ("integrator", "gaussian_cone", '<integer name="sky_sub_cones" value="2"/>', ["sky_sub_cones=2", "accepted", "[1, 3]"]),
     ("integrator", "gaussian_cone", '<string name="preset" value="fast"/>', ["preset='fast'", "accepted", "paper"]),
     ("integrator", "gaussian_cone", '<float name="step_size" value="0"/>', ["step_size=0", "accepted"]),
     ("integrator", "gaussian_cone", '<float name="step_size" value="1e30"/>', ["step_size", "accepted"]),

@@ -114,6 +114,33 @@ def test_a_bench_with_another_sampler_renders_the_spp_it_takes(tmp_path, monkeyp
         bench.run([str(cfg)], res=8, spp_list=(2,), out=tmp_path / "out", progress=False, samplers=("no_such",))
 
 
+def test_a_bench_with_parameters_renders_every_row_with_them(tmp_path, monkeypatch):
+    """``-D NAME=VALUE`` (``params``) goes to every gaussian_cone row (a bad value is refused by name before
+    anything is written), is part of the run's settings (a run without it does not resume from it) and is
+    named in the summary."""
+    from test_bad_input import SMALL_TOML
+
+    from volcone.cli import main
+
+    monkeypatch.setenv("VOLCONE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(bench, "UNBIASED", {"volpath": (1, 4)})
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(SMALL_TOML)
+    with pytest.raises(Exception, match="split"):
+        bench.run([str(cfg)], res=8, spp_list=(2,), ref_noise=0.2, out=tmp_path / "bad", progress=False,
+                  params={"split": 5})
+    assert not (tmp_path / "bad" / "bench.json").exists()
+    rows, md = bench.run([str(cfg)], res=8, spp_list=(2,), ref_noise=0.2, out=tmp_path / "out", progress=False,
+                         params={"split": 7})
+    assert "default with split=7" in md and rows[0]["variants"]
+    saved = json.loads((tmp_path / "out" / "bench.json").read_text())
+    assert saved["settings"]["params"] == {"split": 7}
+    seen = {}
+    monkeypatch.setattr(bench, "run", lambda configs, **kw: (seen.update(kw), ([], "table"))[1])
+    assert main(["bench", "-D", "sky_stride=4", "-D", "pilot_pixels=0", str(cfg)]) == 0
+    assert seen["params"] == {"sky_stride": 4, "pilot_pixels": 0}
+
+
 def test_an_ablation_the_scene_refuses_is_listed_not_fatal(tmp_path, monkeypatch):
     """An ablation the integrator refuses (here a bad light_cache; on a config with surfaces light_cache
     itself) is recorded with its reason and left out; the others are measured."""

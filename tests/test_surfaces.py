@@ -193,25 +193,31 @@ def test_floor_under_a_slab_toward_a_sun_against_closed_form(tau, half_angle):
     assert abs(got / cf - 1) < 0.01, (got, cf)
 
 
-@pytest.mark.parametrize("tau,tol", [(0.5, 0.01), (2.0, 0.025)])
-def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, tol):
-    """albedo x L x 2 E_3(tau), the slab's AO on the floor (measured -0.1 % at tau 0.5, +1.5 % at 2 with 12
-    sky cones and the default near field of 8 sigma_0; -1.9 % / -0.8 % with the former 2 sigma_0 and
-    r_sigma 4; the cones' width blurs the hemisphere's cosine weighting)."""
-    got = centre_value(render_with("gaussian_cone", _floor_under_slab(tau / 10, "sky"), spp=64, hide_emitters=True))
+@pytest.mark.parametrize("tau,sub_cones,tol", [(0.5, 1, 0.003), (2.0, 1, 0.003), (0.5, 3, 0.01), (2.0, 3, 0.025)])
+def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, sub_cones, tol):
+    """albedo x L x 2 E_3(tau), the slab's AO on the floor. Each sky cone one sub-cone along its axis (the
+    default, ``sky_sub_cones`` 1): the directions keep the cells' cosine-weighted measure, measured +0.00 %
+    at both depths (4 x 256 spp). Three sub-cones about the axis: -0.2 % at tau 0.5, +0.8 % at 2 (they reach
+    beyond the horizon; sub-cones turned at random about it, which spread further, +2.5 %)."""
+    got = centre_value(render_with("gaussian_cone", _floor_under_slab(tau / 10, "sky"), spp=64, hide_emitters=True,
+                                   sky_sub_cones=sub_cones))
     cf = 0.5 * _cos_weighted_T(tau, math.pi / 2)
     assert abs(got / cf - 1) < tol, (got, cf)
 
 
-def test_one_sky_cone_per_sample_is_unbiased():
-    """sky_stride 12 (one of the 12 sky cones per surface point, drawn per pixel sample; the default) and 1
-    (all 12) give the same floor under a slab, within 1 % over 4 seeds (measured +0.2 % +- 0.16 % over 8;
-    one render of 256 spp has 0.5 % noise)."""
+@pytest.mark.parametrize("stride", [12, 6])
+def test_a_subset_of_sky_cones_per_sample_is_unbiased(stride):
+    """sky_stride 12 (one of the 12 sky cones per surface point, drawn per pixel sample) and 6 (two: the
+    default) give the floor under a slab of all 12 (stride 1), within 1 % over 4 seeds (measured +0.2 % +-
+    0.16 % over 8 with stride 12; one render of 256 spp has 0.5 % noise), with three sub-cones per cone and
+    with one."""
     scene = _floor_under_slab(0.2, "sky")
-    mean = lambda q: np.mean([centre_value(render_with("gaussian_cone", scene, spp=256, seed=s,  # noqa: E731
-                                                       hide_emitters=True, sky_stride=q)) for s in range(4)])
-    one, every = mean(12), mean(1)
-    assert abs(one / every - 1) < 0.01, (one, every)
+    for m in (3, 1):
+        mean = lambda q: np.mean([centre_value(render_with("gaussian_cone", scene, spp=256, seed=s,  # noqa: E731
+                                                           hide_emitters=True, sky_stride=q, sky_sub_cones=m))
+                                  for s in range(4)])
+        some, every = mean(stride), mean(1)
+        assert abs(some / every - 1) < 0.01, (m, some, every)
 
 
 def _lobed_sky(W=128, H=64):
@@ -231,7 +237,7 @@ def _lobed_sky(W=128, H=64):
 
 @pytest.mark.slow
 def test_sky_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
-    """Under a sky image with a broad bright lobe, one of the 12 sky cones per surface point chosen by the
+    """Under a sky image with a broad bright lobe, two of the 12 sky cones per surface point chosen by the
     sky's radiance (the default) gives the floor of all 12 (within 1 % over 4 seeds) with less pixel noise
     than one chosen uniformly (measured 0.12x the variance)."""
     scene = floor_scene(lights=(), res=16, extra={"sky": _lobed_sky()})
