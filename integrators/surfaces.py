@@ -10,7 +10,9 @@ lighting only (one bounce):
 T the medium's transmittance, V the visibility of other surfaces. Here T toward a sun is the paper's
 Gaussian cone of the sun's angular radius from x, and the hemisphere integral is ``n_sky`` cones of equal
 cosine-weighted measure pi / n_sky (annuli of the projected unit disk, turned by a random angle and
-jittered in radius per pixel sample), each cone's T times L_env and the BSDF along its axis. The apex is
+jittered in radius per pixel sample), each cone's T times L_env and the BSDF along its axis; by default
+(``sky_sub_cones`` 1) a cone is one sub-cone of its split table along that axis, so that its directions keep
+the cells' measure (three sub-cones about the axis reach beyond the horizon). The apex is
 the surface point, usually outside the medium's box: the cone's near field runs where its direction is
 inside the box, and its Gaussians see the box's filtered extinction (zero far from it). V is a hard
 ray test against the other surfaces (Mitsuba's own ``ray_test``) along a direction drawn inside the cone
@@ -31,8 +33,8 @@ direction, and a surface point's cones start at the point, in the medium. The ap
 visibility V and its transmittance T are averaged apart, <V><T> for <V T> (the part of the medium hidden
 behind the surface still attenuates the cone's Gaussians where the ray test passes), and without
 ``cone_sampling`` V is a step at the cone's axis. Measured against volpath (tests/test_surfaces.py): a
-plane through a dense core under a sky, the core's mean -1.2 % (+12 % without the ray test); a ball above
-it under sky and sun, +0.0 % (+19 %); configs/engine_cut.toml in the README.
+plane through a dense core under a sky, the core's mean -0.9 % (+12 % without the ray test); a ball above
+it under sky and sun, +0.1 % (+18 %); configs/engine_cut.toml in the README.
 
 Supported: any Mitsuba shape (rectangle, disk, sphere, cube, obj, ply, ...) whose BSDF reflects only
 diffusely or glossily (``diffuse``, ``roughplastic``, ``roughconductor``, ``principled`` without
