@@ -117,14 +117,15 @@ PRESETS = {
     #     sigma as the medium's (sky_r_sigma: 8 was 0.8-0.9x the time on the configs' floors, but a floor
     #     under thin matter too dark through it: -1.1 % -> -0.6 % on unseen teapot scenes), two directions
     #     in a sun's disk per surface point (sun_samples), each sky cone one sub-cone along its jittered axis
-    #     (sky_sub_cones: the cells' measure kept, 0.8x the error^2 x time of one cone of three); (6) in thin blocks of the majorant grid, primary
-    #     steps of up to 0.1 optical depth by the majorant, at most 4 steps long (majorant_step, march.LONG_STEPS):
-    #     0.65-0.97x the time at the same error; (7) the Gaussians 4 sigma apart instead of 2.5
-    #     (sample_spacing): along the sampled directions of (4) the wider interval's error averages out,
-    #     0.81-0.95x the time at the same error; (8) under a sky image, the subsets of (5) drawn in proportion
-    #     to the sky's mean radiance over each cone (ambient_selection) and the AO cone's sub-cones reading the
-    #     sky along their directions, as the sphere cones' do (sphere_radiance): bonsai_sky 0.0347 -> 0.0310 at
-    #     16 spp and 0.0145 -> 0.0124 at 256 at the same time.
+    #     (sky_sub_cones: the cells' measure kept, 0.73x the error^2 x time of one cone of three at 64 spp);
+    #     (6) in thin blocks of the majorant grid, primary steps of up to 0.1 optical depth by the majorant,
+    #     at most 4 steps long (majorant_step, march.LONG_STEPS): 0.65-0.97x the time at the same error; (7)
+    #     the Gaussians 4 sigma apart instead of 2.5 (sample_spacing): along the sampled directions of (4)
+    #     the wider interval's error averages out, 0.81-0.95x the time at the same error; (8) under a sky
+    #     image, the subsets of (5) drawn in proportion to the sky's mean radiance over each cone
+    #     (ambient_selection) and the AO cone's sub-cones reading the sky along their directions, as the
+    #     sphere cones' do (sphere_radiance): bonsai_sky 0.0347 -> 0.0310 at 16 spp and 0.0145 -> 0.0124 at
+    #     256 at the same time.
     # (9) the pyramid's finest level the medium's extinction itself (pyramid_level0="data"), the levels above
     #     as before: with (4) the first Gaussians are far narrower than the cone, and their one-voxel blur only
     #     spread dense matter onto the clear lines beside it (an eye inside hydrogen_atom's shells 0.943 ->
