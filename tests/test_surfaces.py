@@ -205,8 +205,7 @@ def test_floor_under_a_slab_under_a_constant_sky_against_closed_form(tau, sub_co
     assert abs(got / cf - 1) < tol, (got, cf)
 
 
-@pytest.mark.parametrize("stride", [12, 6])
-def test_a_subset_of_sky_cones_per_sample_is_unbiased(stride):
+def test_a_subset_of_sky_cones_per_sample_is_unbiased():
     """sky_stride 12 (one of the 12 sky cones per surface point, drawn per pixel sample) and 6 (two: the
     default) give the floor under a slab of all 12 (stride 1), within 1 % over 4 seeds (measured +0.2 % +-
     0.16 % over 8 with stride 12; one render of 256 spp has 0.5 % noise), with three sub-cones per cone and
@@ -216,8 +215,10 @@ def test_a_subset_of_sky_cones_per_sample_is_unbiased(stride):
         mean = lambda q: np.mean([centre_value(render_with("gaussian_cone", scene, spp=256, seed=s,  # noqa: E731
                                                            hide_emitters=True, sky_stride=q, sky_sub_cones=m))
                                   for s in range(4)])
-        some, every = mean(stride), mean(1)
-        assert abs(some / every - 1) < 0.01, (m, some, every)
+        every = mean(1)
+        for stride in (12, 6):
+            some = mean(stride)
+            assert abs(some / every - 1) < 0.01, (m, stride, some, every)
 
 
 def _lobed_sky(W=128, H=64):
