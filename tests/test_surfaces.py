@@ -284,11 +284,10 @@ def test_two_sun_directions_per_surface_point_are_unbiased_and_less_noisy():
 @pytest.mark.parametrize("lights", [("sky",), ("sun",), ("sky", "sun")])
 def test_floor_and_volume_against_volpath(lights):
     """The cube's soft shadow and AO on the floor, and the volume above it, against volpath (max_depth 2,
-    two renders of 1024 spp: their difference gives the reference's noise). Measured at 16x16: the floor's
-    mean within 0.1 %; its shadowed part's within 0.5 % under the sky and under sky and sun, -1.1 % under
-    the sun alone (the penumbra's far side, where the cone's Gaussians take over from its near field; -2 to
-    -3 % with the Gaussians along the fixed axis instead of the sampled direction); the volume's within
-    1.2 %."""
+    two renders of 1024 spp: their difference gives the reference's noise). Measured at 16x16 (session 26):
+    the floor's mean within 0.05 %; its shadowed part's +0.1 % under the sky, -0.0 % under sky and sun,
+    +0.3 % under the sun alone (-2 to -3 % with the sun cone's Gaussians along the fixed axis instead of
+    the sampled direction); the volume's within 1.2 %."""
     scene = floor_scene(lights, res=16)
     core = box_pixels(scene)
     r1, r2 = (render_with(VOLPATH, scene, spp=1024, seed=s) for s in (1, 2))
@@ -402,8 +401,8 @@ INSIDE = {"cut": {"cut": {"type": "rectangle", "bsdf": {"type": "diffuse", "refl
 def test_surfaces_inside_the_box_occlude_the_cones(inside, lights, monkeypatch):
     """A plane cutting the medium's core (the sky below it hidden from the core's upper half) and a ball in
     the box above the core (its sun shadow and sky occlusion on the core), against volpath (max_depth 2):
-    the core's pixels. Measured at 32x32: the core's mean -1.2 % (cut, sky) and +0.0 % (ball, sky and sun),
-    against +12 % and +19 % with the surfaces' ray test left out of the medium's cones (the test checks
+    the core's pixels. Measured at 32x32: the core's mean -0.9 % (cut, sky) and +0.1 % (ball, sky and sun),
+    against +12 % and +18 % with the surfaces' ray test left out of the medium's cones (the test checks
     that it would see that)."""
     import mitsuba as mi
 
