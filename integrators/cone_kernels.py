@@ -292,12 +292,13 @@ def cone_transmittance(pyr: DevicePyramid, tables: DeviceTables, name: str, medi
     if split_near and t.n_near > 0 and t.split > 1:
         # a wide cone's near field is not its axis alone: march each sub-cone's axis, and trace the whole
         # table in the final split state, each sub-cone from its own near-field depth
-        dirs = sub_dirs(t.split)
-        near = dirs if sample is None else sampled_sub_directions(frame, theta, t.split, sample)
         if axis_only:
             near = dirs = [axis]
-        elif sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
-            near, dirs = near[:sub_cones], dirs[:sub_cones]
+        else:
+            dirs = sub_dirs(t.split)
+            near = dirs if sample is None else sampled_sub_directions(frame, theta, t.split, sample)
+            if sub_cones is not None and sample is not None and t.split == 3 and sub_cones < 3:
+                near, dirs = near[:sub_cones], dirs[:sub_cones]
         vis = None
         if visible is not None:  # the ray tests first: a cone whose sub-cones the surfaces all hide is not traced
             vis = [visible(d) for d in near]

@@ -461,7 +461,7 @@ def plot(rows, path):
 
 
 def add_parser(sub):
-    from ..options import add_resolution, add_results_options, positive_int
+    from ..options import add_defines, add_resolution, add_results_options, positive_int
 
     s = sub.add_parser("bench", help="equal-error speedup: gaussian_cone against volpath and volpath_grid")
     s.add_argument("configs", nargs="*", help="config names (default: all); with --sweep, data set names "
@@ -480,8 +480,7 @@ def add_parser(sub):
     s.add_argument("--samplers", nargs="+", default=[], choices=EXTRA_SAMPLERS, metavar="SAMPLER",
                    help="the default's rows under these Mitsuba samplers too, at the spp each renders "
                         f"(beside the config's and independent; one of {list(EXTRA_SAMPLERS)})")
-    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
-                   help="gaussian_cone parameter, under every row (an ablation's own over it)")
+    add_defines(s, "gaussian_cone parameter, under every row (an ablation's own over it)")
     add_results_options(s, RESULTS, CONFIG_REF_NOISE,
                         f": the committed ones; {SWEEP_REF_NOISE} with --sweep, rendered here")
     s.set_defaults(func=_cmd, ref_noise=None)  # None: by --sweep

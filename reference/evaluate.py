@@ -76,7 +76,7 @@ def _fmt(v):
 
 
 def add_parser(sub):
-    from ..options import add_resolution, add_results_options, positive_int
+    from ..options import add_defines, add_resolution, add_results_options, positive_int
 
     s = sub.add_parser("evaluate", help="every config with gaussian_cone and volpath: times and errors table")
     s.add_argument("configs", nargs="*", help="config names (default: all in configs/)")
@@ -84,7 +84,7 @@ def add_parser(sub):
     s.add_argument("--spp", type=positive_int, default=16)
     s.add_argument("--ref-spp", type=positive_int, default=65536, help="at most this many reference spp")
     s.add_argument("--downsample", type=positive_int, default=1)
-    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    add_defines(s)
     add_results_options(s, RESULTS, 0.02, ": the committed references")
     s.set_defaults(func=_cmd)
 

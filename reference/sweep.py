@@ -363,7 +363,7 @@ def format_table(rows, settings) -> str:
 
 
 def add_parser(sub):
-    from ..options import add_results_options, positive_int
+    from ..options import add_defines, add_results_options, positive_int
 
     s = sub.add_parser("sweep", help="the default preset on random scenes of unused data sets, against "
                                      "references rendered here")
@@ -381,7 +381,7 @@ def add_parser(sub):
     s.add_argument("--inside", action="store_true", help="the camera inside the medium's box (a fly-through), "
                    "aimed at its centre from 15-70 %% of the way to its nearest face, 50-80 degrees wide")
     s.add_argument("--spp", type=positive_int, nargs="+", default=[16, 64, 256])
-    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    add_defines(s)
     add_results_options(s, None, REF_NOISE, ", rendered here", what="scenes")
     s.set_defaults(func=_cmd)
 

@@ -19,7 +19,8 @@ import re
 import sys
 from pathlib import Path
 
-from .options import (DefineError, add_resolution, nonnegative_int, parse_defines, positive_float, positive_int)
+from .options import (DefineError, add_defines, add_resolution, nonnegative_int, parse_defines, positive_float,
+                      positive_int)
 
 
 class CLIError(Exception):
@@ -449,9 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="samples per pixel (default: the XML scene's sampler; 4 for configs)")
     add_resolution(s, help="film width and height (one value: square); applied to XML scenes too")
     s.add_argument("--seed", type=nonnegative_int, default=0)
-    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE",
-                   help="XML scene: set its $NAME parameter (as mitsuba -D); config: an integrator parameter "
-                        "(e.g. -D split=7 -D max_depth=2)")
+    add_defines(s, "XML scene: set its $NAME parameter (as mitsuba -D); config: an integrator parameter "
+                   "(e.g. -D split=7 -D max_depth=2)")
     s.add_argument("-o", "--output", default=None, help="output EXR (a PNG preview is written beside it)")
     s.add_argument("-s", "--sensor", type=nonnegative_int, default=0, help="index of the sensor to render with")
     s.add_argument("-t", "--threads", type=positive_int, default=None, help="number of render threads")
@@ -507,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=positive_int, default=24)
     add_resolution(s, default=(256, 256))
     s.add_argument("--spp", type=positive_int, default=1)
-    s.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help="gaussian_cone parameter")
+    add_defines(s)
     s.add_argument("-o", "--output", default=None, help="GIF (default out/<config>_orbit.gif)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_orbit)

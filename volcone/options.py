@@ -102,6 +102,11 @@ def add_resolution(parser, default=None, square=False, help=None) -> None:
                         metavar=("W", "H") if not square else "N", help=help or what)
 
 
+def add_defines(parser, help="gaussian_cone parameter") -> None:
+    """Add ``-D NAME=VALUE`` (repeatable; read by :func:`parse_defines`) to ``parser``."""
+    parser.add_argument("-D", "--define", action="append", metavar="NAME=VALUE", help=help)
+
+
 def add_results_options(parser, out, ref_noise: float, ref_help: str, what: str = "configs") -> None:
     """Add the options of a command that writes a resumable results file: ``--ref-noise`` (the references'
     relative noise on the object, checked by :func:`check_ref_noise`), ``--out`` and ``--fresh``."""
