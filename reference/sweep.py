@@ -85,7 +85,7 @@ def _unit(v) -> list:
     return [x / n for x in v]
 
 
-def results_dir(seed: int, wide: bool = False, bands: bool = False, lamps: bool = False, skies: bool = False,
+def results_dir(seed: int, *, wide: bool = False, bands: bool = False, lamps: bool = False, skies: bool = False,
                 inside: bool = False) -> Path:
     """Where the sweep of ``seed`` writes: ``reference/results/sweep/seed<seed>``, under ``wide/`` for the wide
     draws, ``bands/`` for the banded transfer functions, ``lamps/`` for the point lights, ``skies/`` for the
@@ -185,7 +185,7 @@ def wide_table(table: dict, rng: random.Random, res: int) -> dict:
     return {**table, "camera": cam, "lighting": li, "surfaces": surfaces if floor else {}}
 
 
-def _drawn_tables(seed: int, datasets, wide: bool, res: int, bands: bool = False, lamps: bool = False,
+def _drawn_tables(seed: int, datasets, *, wide: bool, res: int, bands: bool = False, lamps: bool = False,
                   skies: bool = False, inside: bool = False):
     """(data set, config table, optical depth, bands or None) per data set, in the order of the draws: cheap
     (no grids), so that the draws of data sets not wanted can be made just to keep the sequence. The wide
@@ -240,7 +240,7 @@ def _scaled(ds: str, table: dict, depth: float, seed: int, bands=None):
     return cfg.replace(transfer={"density_scale": depth / od}), depth
 
 
-def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
+def draw_configs(seed: int, datasets, *, wide: bool = False, res: int = 64, bands: bool = False,
                  lamps: bool = False, skies: bool = False, inside: bool = False) -> list:
     """One :class:`~volcone.config.Config` per data set, drawn from ``seed`` (the same seed, the same scenes);
     with ``wide`` the rest of the config too (:func:`wide_table`, films of ``res`` pixels), with ``bands``
@@ -248,10 +248,11 @@ def draw_configs(seed: int, datasets, wide: bool = False, res: int = 64, bands: 
     light (:func:`draw_lamp`) instead of the sun, with ``skies`` a sky image holding the sun (:func:`draw_sky`),
     with ``inside`` the camera inside the box (:func:`draw_inside`)."""
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, datasets, wide, res, bands, lamps, skies, inside)]
+            _drawn_tables(seed, datasets, wide=wide, res=res, bands=bands, lamps=lamps,
+                                                             skies=skies, inside=inside)]
 
 
-def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool = False,
+def draw_for(seed: int, datasets, *, wide: bool = False, res: int = 64, bands: bool = False,
              lamps: bool = False, skies: bool = False, inside: bool = False) -> list:
     """The scenes of ``datasets`` as the whole sweep of ``seed`` draws them: the draws run over the unused
     data sets in the catalog's order, then over the configs' data sets in the catalog's order, so that a
@@ -263,11 +264,12 @@ def draw_for(seed: int, datasets, wide: bool = False, res: int = 64, bands: bool
     order = unused + [d for d in catalog() if d not in unused]
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, order, wide, res, bands, lamps, skies, inside) if ds in wanted]
+            _drawn_tables(seed, order, wide=wide, res=res, bands=bands, lamps=lamps, skies=skies,
+                                       inside=inside) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_NOISE, params=None, out=None,
-          resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False,
+          *, resume=True, progress=True, wide=False, bands=False, lamps=False, skies=False,
           inside=False) -> list[dict]:
     """Draw the scenes of ``seed`` on ``datasets`` (default: :func:`unused_datasets`) and measure them; ``out``
     defaults to ``reference/results/sweep/seed<seed>`` (``.../wide/seed<seed>`` with ``wide``). Returns the
@@ -282,11 +284,12 @@ def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_N
     from .results_file import ConfigRows
 
     datasets = list(datasets or unused_datasets())
-    drawn = draw_for(seed, datasets, wide, res, bands, lamps, skies, inside)  # refuses bad draws first
-    out = Path(out) if out is not None else results_dir(seed, wide, bands, lamps, skies, inside)
+    flags = dict(wide=wide, bands=bands, lamps=lamps, skies=skies, inside=inside)
+    drawn = draw_for(seed, datasets, res=res, **flags)  # refuses bad draws first
+    out = Path(out) if out is not None else results_dir(seed, **flags)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"seed": seed, "res": res, "spp": list(spp_list), "ref_noise": ref_noise, "params": params or {},
-                **{f: True for f, on in zip(DRAW_FLAGS, (wide, bands, lamps, skies, inside)) if on}}
+                **{f: True for f in DRAW_FLAGS if flags[f]}}
     results = ConfigRows(out / "sweep.json", settings, [c.name for c, _ in drawn], resume)
     for cfg, depth in drawn:
         if cfg.name in results.done:
@@ -399,5 +402,5 @@ def _cmd(args) -> int:
     rows = sweep(args.seed, datasets, args.res, tuple(args.spp), args.ref_noise, params, out,
                  resume=not args.fresh, **flags)
     print(format_table(rows, {"seed": args.seed, "res": args.res, "spp": list(args.spp), "ref_noise": args.ref_noise,
-                              "params": params, **{f: getattr(args, f) for f in DRAW_FLAGS}}))
+                              "params": params, **flags}))
     return 0

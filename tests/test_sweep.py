@@ -193,7 +193,7 @@ def test_banded_draws_change_the_transfer_function_alone():
         assert "auto" not in b.transfer or not b.transfer["auto"]
         alpha = np.asarray(b.transfer["alpha"])
         assert alpha[0] == 0 and alpha.max() > 0 and np.mean(alpha > 0) < 0.5  # bands, not a ramp
-    assert results_dir(4, True, True).parts[-3:] == ("wide", "bands", "seed4")
+    assert results_dir(4, wide=True, bands=True).parts[-3:] == ("wide", "bands", "seed4")
 
 
 def test_lamp_draws_put_a_point_light_where_the_sun_was():
@@ -212,7 +212,7 @@ def test_lamp_draws_put_a_point_light_where_the_sun_was():
         r = math.sqrt(sum(x * x for x in p))
         assert 1.2 <= r <= 3.0 and sum(a * b for a, b in zip(p, w.camera["up"])) >= 0
     assert any(c.lighting["point_light"] is not None for c, _ in lamps)
-    assert results_dir(6, True, False, True).parts[-3:] == ("wide", "lamps", "seed6")
+    assert results_dir(6, wide=True, lamps=True).parts[-3:] == ("wide", "lamps", "seed6")
 
 
 def test_sky_draws_light_every_scene_by_a_clear_sky_holding_its_sun():
@@ -232,6 +232,6 @@ def test_sky_draws_light_every_scene_by_a_clear_sky_holding_its_sun():
             assert 5.0 <= sun_elevation_deg(li, k.camera["up"]) <= 75.0
             assert 0.25 * 4 * math.pi <= li["sun_irradiance"] <= 2 * 4 * math.pi
             assert li["sun_half_angle"] == p.lighting["sun_half_angle"]
-    assert results_dir(3, False, False, False, True).parts[-2:] == ("skies", "seed3")
+    assert results_dir(3, skies=True).parts[-2:] == ("skies", "seed3")
     with pytest.raises(ValueError, match="--lamps and --skies"):
         draw_configs(3, sets, lamps=True, skies=True)
