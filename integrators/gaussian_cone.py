@@ -24,8 +24,14 @@ from .surfaces import in_cone, surface_setup, surface_shapes
 from .tuning import Tuning, sphere_candidates, tune
 
 
-#: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0): a quarter of the cones
+#: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0), for 8 cones (x stride_scale): two per point
 DEFAULT_SPHERE_STRIDE = 4
+
+
+def stride_scale(sphere_cones: int) -> int:
+    """The factor of the free sphere strides (the default's and the pilot's, set for 8 cones): sphere_cones
+    / 8, at least 1, so that a point traces as many cones of a finer sphere as of the 8."""
+    return max(1, sphere_cones // 8)
 
 
 def points_per_sample(lighting) -> int:
@@ -200,13 +206,19 @@ class GaussianConeIntegrator(VolconeIntegrator):
          0.65-0.97x the time. (Default: 0.1)
      * - sphere_cones
        - |int|
-       - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter. (Default: 8)
+       - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter; the
+         free strides (``sphere_stride`` 0) scale with it (:func:`stride_scale`: as many cones per point as
+         of 8). 16 (29 instead of 41 degrees each): the mean of bonsai_moderate 0.996 -> 0.998 of volpath's
+         (AO and sun alone 1.000), error^2 x CPU time 0.71-0.91x on bonsai_moderate, bonsai_sky, bonsai,
+         foot and backpack, 1.13x on engine_cut and engine_floor, whose error is their floor's (README,
+         table of ideas, session 27). (Default: 8)
      * - sphere_stride
        - |int|
        - With ``shading=sampled``: trace 1/q of the cones of the sphere of cones at each shading point,
          drawn per pixel sample by ``ambient_selection``, each weighted by its inverse probability, the
          shading points of one sample taking successive subsets (unbiased against all ``sphere_cones``, at
-         1/q of their cost); 1 traces them all; 0 lets the pilot choose (``pilot_pixels``; 4 without it).
+         1/q of their cost); 1 traces them all; 0 lets the pilot choose (``pilot_pixels``; without it 4
+         x :func:`stride_scale`, two cones per point).
          (Default: 0; ``paper`` and ``improved``: 1)
      * - sphere_sub_cones
        - |int|
@@ -410,7 +422,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
         """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
         ``shading_points`` (0: :func:`points_per_sample`)."""
         o = self.options
-        return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE, o.shading_points or points_per_sample(lighting),
+        return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE * stride_scale(o.sphere_cones),
+                      o.shading_points or points_per_sample(lighting),
                       o.sphere_sub_cones or 3)
 
     def tuning_candidates(self, lighting) -> list[Tuning]:
@@ -425,7 +438,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
                 or not lighting.traces_sphere or (o.sphere_stride and o.shading_points)):
             return []
         sub_free = not o.sphere_sub_cones and o.cone_sampling and o.split_near_field
-        return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points, sub_free)
+        return sphere_candidates(self.fixed_tuning(lighting), not o.sphere_stride, not o.shading_points, sub_free,
+                                 stride_scale(o.sphere_cones))
 
     def tuned(self, scene, sensor, setup: GaussianConeSetup | None = None) -> Tuning:
         """The sampling of the lighting for ``scene`` seen by ``sensor``: the pilot's choice

@@ -70,7 +70,7 @@ def relative_cost(t: Tuning, sphere_cones: int) -> float:
 
 
 def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool,
-                      sub_cones_free: bool = False) -> list[Tuning]:
+                      sub_cones_free: bool = False, scale: int = 1) -> list[Tuning]:
     """The settings the pilot compares for a scene that traces the sphere of cones, ``default`` first.
 
     With the sub-cones free: one sub-cone per cone, strides 2 and 1 at the default's points (more of the
@@ -81,16 +81,19 @@ def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool,
     error^2 x time of the fixed setting, 4 points with stride 4 and three 0.77-0.98x; engine_cut, at its
     floor, 1.05-1.20x for all; README, table of ideas, session 20). Without:
     strides 2 and 1 at the default's points and 8 and 4 at twice them, at its sub-cones. Only the settings
-    the scene leaves free (``stride_free``, ``points_free``, ``sub_cones_free``) vary."""
+    the scene leaves free (``stride_free``, ``points_free``, ``sub_cones_free``) vary. The free strides are
+    those of a sphere of 8 cones times ``scale`` (sphere_cones / 8): the same cones per point for a finer
+    sphere."""
     m = 1 if sub_cones_free else default.sphere_sub_cones
     strides = (4, 2, 1) if stride_free else (default.sphere_stride,)
     if sub_cones_free and stride_free:
         strides = (2, 1)  # stride 4 with one sub-cone: the cheapest, and the noisiest, of them
-    out = [Tuning(q, default.shading_points, m) for q in strides]
+    k = scale if stride_free else 1
+    out = [Tuning(q * k, default.shading_points, m) for q in strides]
     if points_free:
         more = 2 * default.shading_points
         wider = ((4, 2) if sub_cones_free else (8, 4)) if stride_free else (default.sphere_stride,)
-        out += [Tuning(q, more, m) for q in wider]
+        out += [Tuning(q * k, more, m) for q in wider]
     unique = [default]
     for c in out:
         if c not in unique:

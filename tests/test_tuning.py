@@ -40,6 +40,11 @@ def test_the_candidates_vary_only_what_the_scene_leaves_free():
     subs = sphere_candidates(d, True, True, True)
     assert subs == [d, Tuning(2, 2, 1), Tuning(1, 2, 1), Tuning(4, 4, 1), Tuning(2, 4, 1)]
     assert sphere_candidates(Tuning(2, 2), False, False, True) == [Tuning(2, 2), Tuning(2, 2, 1)]
+    # a sphere of 16 cones: the free strides doubled, as many cones per point as of 8; a fixed stride kept
+    d16 = Tuning(8, 2)
+    assert sphere_candidates(d16, True, True, True, 2) == [d16, Tuning(4, 2, 1), Tuning(2, 2, 1), Tuning(8, 4, 1),
+                                                          Tuning(4, 4, 1)]
+    assert sphere_candidates(Tuning(2, 2), False, True, False, 2) == [Tuning(2, 2), Tuning(2, 4)]
 
 
 def test_the_cost_model_prices_a_sub_cone_at_a_fraction_of_a_cone():
@@ -113,6 +118,7 @@ def test_the_pilot_runs_once_per_scene(sky_scene):
     without a sphere of cones, and options that leave nothing free, run none."""
     import mitsuba as mi
 
+    from volcone.integrators.gaussian_cone import stride_scale
     from volcone.integrators.tuning import sphere_candidates
 
     integ = mi.load_dict({"type": "gaussian_cone", "hide_emitters": True})
@@ -121,7 +127,8 @@ def test_the_pilot_runs_once_per_scene(sky_scene):
     assert integ.builds["tuning"] == 1
     report = integ.tuning_report()
     candidates = integ.tuning_candidates(integ_lighting(integ, sky_scene))
-    assert candidates == sphere_candidates(integ.fixed_tuning(integ_lighting(integ, sky_scene)), True, True, True)
+    assert candidates == sphere_candidates(integ.fixed_tuning(integ_lighting(integ, sky_scene)), True, True, True,
+                                           stride_scale(integ.options.sphere_cones))
     assert report["chosen"] in candidates
     assert [m["tuning"] for m in report["measured"]] == [c.label() for c in candidates]
     assert all(m["variance"] > 0 and m["cost"] > 0 for m in report["measured"])
