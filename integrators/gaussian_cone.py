@@ -24,7 +24,8 @@ from .surfaces import in_cone, surface_setup, surface_shapes
 from .tuning import Tuning, sphere_candidates, tune
 
 
-#: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0), for 8 cones (x stride_scale): two per point
+#: the sphere's stride without the pilot (``sphere_stride`` 0 with ``pilot_pixels`` 0) for 8 cones, two per point
+#: (times :func:`stride_scale` for a finer sphere)
 DEFAULT_SPHERE_STRIDE = 4
 
 
@@ -419,8 +420,8 @@ class GaussianConeIntegrator(VolconeIntegrator):
             self._rendering = None
 
     def fixed_tuning(self, lighting) -> Tuning:
-        """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4) and
-        ``shading_points`` (0: :func:`points_per_sample`)."""
+        """The sampling of the lighting without the pilot: the options' ``sphere_stride`` (0: 4 x
+        :func:`stride_scale`) and ``shading_points`` (0: :func:`points_per_sample`)."""
         o = self.options
         return Tuning(o.sphere_stride or DEFAULT_SPHERE_STRIDE * stride_scale(o.sphere_cones),
                       o.shading_points or points_per_sample(lighting),
