@@ -248,8 +248,8 @@ def draw_configs(seed: int, datasets, *, wide: bool = False, res: int = 64, band
     light (:func:`draw_lamp`) instead of the sun, with ``skies`` a sky image holding the sun (:func:`draw_sky`),
     with ``inside`` the camera inside the box (:func:`draw_inside`)."""
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
-            _drawn_tables(seed, datasets, wide=wide, res=res, bands=bands, lamps=lamps,
-                                                             skies=skies, inside=inside)]
+            _drawn_tables(seed, datasets, wide=wide, res=res, bands=bands, lamps=lamps, skies=skies,
+                          inside=inside)]
 
 
 def draw_for(seed: int, datasets, *, wide: bool = False, res: int = 64, bands: bool = False,
@@ -265,7 +265,7 @@ def draw_for(seed: int, datasets, *, wide: bool = False, res: int = 64, bands: b
     wanted = set(datasets)
     return [_scaled(ds, table, depth, seed, b) for ds, table, depth, b in
             _drawn_tables(seed, order, wide=wide, res=res, bands=bands, lamps=lamps, skies=skies,
-                                       inside=inside) if ds in wanted]
+                          inside=inside) if ds in wanted]
 
 
 def sweep(seed=1, datasets=None, res=64, spp_list=(16, 64, 256), ref_noise=REF_NOISE, params=None, out=None,
