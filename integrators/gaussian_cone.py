@@ -209,10 +209,10 @@ class GaussianConeIntegrator(VolconeIntegrator):
        - |int|
        - Number of cones covering the sphere for isotropic / hg lobes under an environment emitter; the
          free strides (``sphere_stride`` 0) scale with it (:func:`stride_scale`: as many cones per point as
-         of 8). 16 (29 instead of 41 degrees each): the mean of bonsai_moderate 0.996 -> 0.998 of volpath's
-         (AO and sun alone 1.000), error^2 x CPU time 0.71-0.91x on bonsai_moderate, bonsai_sky, bonsai,
-         foot and backpack, 1.13x on engine_cut and engine_floor, whose error is their floor's (README,
-         table of ideas, session 27). (Default: 8)
+         of 8). 16 (29 instead of 41 degrees each) against 8: the mean of bonsai_moderate 0.996 -> 0.998 of
+         volpath's (AO and sun alone 1.000), error^2 x CPU time 0.71-0.91x on bonsai_moderate, bonsai_sky,
+         bonsai, foot and backpack (README, table of ideas, sessions 27-28). (Default: 16; ``paper``,
+         ``improved`` and ``accurate``: 8)
      * - sphere_stride
        - |int|
        - With ``shading=sampled``: trace 1/q of the cones of the sphere of cones at each shading point,

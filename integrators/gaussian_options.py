@@ -21,7 +21,7 @@ class GaussianConeOptions:
     occlusion_distance: float = -1.0
     shadow_distance: float = -1.0
     shadow_min_angle: float = 0.1
-    sphere_cones: int = 8
+    sphere_cones: int = 16
     sphere_stride: int = 0
     sphere_sub_cones: int = 0  # 0: the pilot's choice (3 without it)
     ambient_selection: str = "radiance"
@@ -79,7 +79,8 @@ PRESETS = {
                      sample_spacing=2.5,
                      sphere_radiance="cone", analytic_first=True, near_field=0.0, near_min=3.0,
                      split_near_field=False, cone_sampling=False, sampled_axes=False, max_step_depth=math.inf,
-                     shading="steps", shading_points=1, sphere_stride=1, sky_stride=1, sky_sub_cones=3),
+                     shading="steps", shading_points=1, sphere_cones=8, sphere_stride=1, sky_stride=1,
+                     sky_sub_cones=3),
     # The paper, plus (1) an unfiltered march of the medium's own extinction from the apex until the cone's
     # radius reaches 2 sigma_0 (at least 3 sigma_0 out), along each sub-cone's axis: the self-occlusion that
     # the gap drops, without the over-wide sigma_0 blur near the apex; (2) primary and near-field steps of
@@ -89,7 +90,8 @@ PRESETS = {
                         sample_spacing=2.5,
                         sphere_radiance="cone",
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
-                        shading="steps", shading_points=1, sphere_stride=1, sky_stride=1, sky_sub_cones=3),
+                        shading="steps", shading_points=1, sphere_cones=8, sphere_stride=1, sky_stride=1,
+                        sky_sub_cones=3),
     # The default. The improved cone with the changes below, which address METHOD 3.1 / 3.2, and the lighting
     # evaluated at up to 2, 4 or 8 points per pixel sample (by the lighting's cost,
     # gaussian_cone.points_per_sample; in proportion to the ray's opacity) at stratified
@@ -139,7 +141,7 @@ PRESETS = {
                         r_sigma=2.0, sky_r_sigma=2.0,
                         sample_spacing=2.5,
                         near_field=2.0, near_min=3.0, cone_sampling=False, sampled_axes=False,
-                        termination=1e-3, shading_points=1, sky_sub_cones=3),
+                        termination=1e-3, shading_points=1, sphere_cones=8, sky_sub_cones=3),
 }
 
 # how each option is read and what it accepts: (Params method, keyword arguments)

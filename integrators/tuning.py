@@ -79,15 +79,16 @@ def sphere_candidates(default: Tuning, stride_free: bool, points_free: bool,
     is spread over the whole cone, so that more cones of one sub-cone each beat fewer of three (on five
     configs and a sky scene, the better of 4 points with stride 4 or 2 and one sub-cone took 0.75-0.90x the
     error^2 x time of the fixed setting, 4 points with stride 4 and three 0.77-0.98x; engine_cut, at its
-    floor, 1.05-1.20x for all; README, table of ideas, session 20). Without:
-    strides 2 and 1 at the default's points and 8 and 4 at twice them, at its sub-cones. Only the settings
-    the scene leaves free (``stride_free``, ``points_free``, ``sub_cones_free``) vary. The free strides are
-    those of a sphere of 8 cones times ``scale`` (sphere_cones / 8): the same cones per point for a finer
-    sphere."""
+    floor, 1.05-1.20x for all; README, table of ideas, session 20), and stride 8 at the default's points,
+    one cone per point, where the sphere's noise is a small part of the pixel's (engine_cut and
+    engine_floor: 0.78x, session 28). Without: strides 8, 2 and 1 at the default's points and 8 and 4 at
+    twice them, at its sub-cones. Only the settings the scene leaves free (``stride_free``, ``points_free``,
+    ``sub_cones_free``) vary. The free strides are those of a sphere of 8 cones times ``scale`` (sphere_cones
+    / 8): the same cones per point for a finer sphere."""
     m = 1 if sub_cones_free else default.sphere_sub_cones
-    strides = (4, 2, 1) if stride_free else (default.sphere_stride,)
+    strides = (8, 4, 2, 1) if stride_free else (default.sphere_stride,)
     if sub_cones_free and stride_free:
-        strides = (2, 1)  # stride 4 with one sub-cone: the cheapest, and the noisiest, of them
+        strides = (8, 2, 1)  # not 4 with one sub-cone: between 8 and 2 in cost and noise
     k = scale if stride_free else 1
     out = [Tuning(q * k, default.shading_points, m) for q in strides]
     if points_free:
@@ -153,12 +154,12 @@ def pilot_pass(integ, scene, sensor, grid: tuple[int, int, int], spp: int, seed:
 
 
 def measure(integ, scene, sensor, tuning: Tuning, grid, stratified: bool, sphere_cones: int,
-            spp: int = PILOT_SPP) -> dict:
+            spp: int = PILOT_SPP, seeds: tuple[int, int] = SEEDS) -> dict:
     """The pilot's numbers for ``tuning``: the variance of a pixel's ``spp``-sample mean (the count the scene's
-    sampler keeps for ``spp``; over the grid's pixels and the channels, from two passes) and the cost model's
-    time per sample."""
-    a = pilot_pass(integ, scene, sensor, grid, spp, SEEDS[0], tuning, stratified)
-    b = pilot_pass(integ, scene, sensor, grid, spp, SEEDS[1], tuning, stratified)
+    sampler keeps for ``spp``; over the grid's pixels and the channels, from two passes with ``seeds``) and
+    the cost model's time per sample."""
+    a = pilot_pass(integ, scene, sensor, grid, spp, seeds[0], tuning, stratified)
+    b = pilot_pass(integ, scene, sensor, grid, spp, seeds[1], tuning, stratified)
     d = (a - b)[np.isfinite(a - b)]
     variance = float(np.mean(d ** 2) / 2) if d.size else math.inf
     return {"tuning": tuning.label(), "variance": variance, "cost": relative_cost(tuning, sphere_cones)}

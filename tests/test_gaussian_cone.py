@@ -309,9 +309,11 @@ def test_sampled_shading_points_are_unbiased():
 def test_a_subset_of_the_sphere_of_cones_is_unbiased():
     """sphere_stride 4 (two of the 8 sphere cones per shading point, the subset drawn per pixel sample) and 1
     (all 8) estimate the same image of a scene with both lobes: means within 0.5 % (measured 0.05 %), and
-    at most 2 % of the pixels 4 standard deviations apart (measured 0.06 %)."""
+    at most 2 % of the pixels 4 standard deviations apart (measured 0.06 %). A sphere of 8 cones, not the
+    default's 16: the same code at half the cost of tracing them all."""
     scene = config_scene("bonsai_moderate", res=24, volume={"downsample": 8})
-    runs = {q: [render_with("gaussian_cone", scene, spp=64, seed=s, sphere_stride=q, hide_emitters=True)
+    runs = {q: [render_with("gaussian_cone", scene, spp=64, seed=s, sphere_stride=q, sphere_cones=8,
+                            hide_emitters=True)
                 for s in (1, 2, 3)] for q in (1, 4)}
     m1, m4 = np.mean(runs[1]), np.mean(runs[4])
     assert abs(m4 / m1 - 1) < 0.005, (m1, m4)
@@ -329,7 +331,7 @@ def test_one_or_two_sub_cones_of_each_sphere_cone_are_unbiased(config):
     import mitsuba as mi
 
     scene = config_scene(config, res=24, volume={"downsample": 8})
-    integs = {m: mi.load_dict({"type": "gaussian_cone", "sphere_stride": 4, "shading_points": 2,
+    integs = {m: mi.load_dict({"type": "gaussian_cone", "sphere_cones": 8, "sphere_stride": 4, "shading_points": 2,
                                "sphere_sub_cones": m, "hide_emitters": True}) for m in (1, 2, 3)}
     runs = {m: [render_with(integs[m], scene, spp=64, seed=s) for s in (1, 2, 3)] for m in (1, 2, 3)}
     full = np.mean(runs[3], axis=0)

@@ -84,12 +84,13 @@ def test_sphere_selection_sums_to_one_and_follows_the_sky():
 def sky_runs():
     """bonsai_sky at 24x24 (its volume downsampled 8x), 4 renders of 16 spp per set of parameters, cached for
     this module's tests: ``sky_runs(**params)`` -> (4, h, w, c). The sampling the pilot would choose is
-    fixed (stride 4, 2 points, unless given): the tests compare the noise of other options at one setting."""
+    fixed (8 sphere cones, stride 4, 2 points, unless given): the tests compare the noise of other options at
+    one setting (8 cones, not the default's 16: the subsets' code is the same, at half the cost)."""
     scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8})
     done = {}
 
     def runs(**kw):
-        kw = {"sphere_stride": 4, "shading_points": 2, **kw}
+        kw = {"sphere_cones": 8, "sphere_stride": 4, "shading_points": 2, **kw}
         key = tuple(sorted(kw.items()))
         if key not in done:
             done[key] = np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)

@@ -248,8 +248,8 @@ def test_sky_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
         return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)[..., 0]
                          for s in range(4)])
 
-    every, sky, uniform = runs(sky_stride=1, sphere_stride=1, shading_points=2), \
-        runs(sphere_stride=1, shading_points=2), runs(sphere_stride=1, shading_points=2, ambient_selection="weight")
+    kw = {"sphere_cones": 8, "sphere_stride": 1, "shading_points": 2}  # the medium's sphere fixed: the floor's
+    every, sky, uniform = runs(sky_stride=1, **kw), runs(**kw), runs(**kw, ambient_selection="weight")
     assert abs(sky[:, floor].mean() / every[:, floor].mean() - 1) < 0.01
     ratio = sky.var(0, ddof=1)[floor].mean() / uniform.var(0, ddof=1)[floor].mean()
     print(f"floor's pixel variance, sky cones chosen by the sky / uniformly: {ratio:.3f}")
@@ -315,7 +315,8 @@ def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
     mean is within the reference's noise, tested once per cone (``cone``, the visibility and the
     transmittance averaged apart) it is darker, by more than the renders' own noise (the two share the
     reference). Measured at 48x48: +0.2 % against -0.4 % (session 20, the split pattern's turn drawn apart
-    from the sub-cones' positions; before, +0.4 % against -1.3 %)."""
+    from the sub-cones' positions; before, +0.4 % against -1.3 %). With 8 sphere cones (41 degrees): the
+    default's 16 (29 degrees) straddle the floor less and the two tests differ by less than the margin."""
     extra = {"floor": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.5},
                        "to_world": _T()().translate([0, 0, -0.26]).scale(3)}}
     scene = floor_scene(("sky",), res=48, extra=extra)
@@ -323,7 +324,8 @@ def test_a_body_resting_on_a_floor_is_not_darkened_by_it():
     r1, r2 = (render_with(VOLPATH, scene, spp=2048, seed=s) for s in (1, 2))
     ref = 0.5 * (r1 + r2)[core].mean()
     noise = np.abs(r1[core] - r2[core]).mean() / 2 / ref / np.sqrt(core.sum())  # of the core's mean, about
-    bias = {v: render_with("gaussian_cone", scene, spp=512, hide_emitters=True, sphere_visibility=v)[core].mean()
+    bias = {v: render_with("gaussian_cone", scene, spp=512, hide_emitters=True, sphere_visibility=v,
+                           sphere_cones=8)[core].mean()
             / ref - 1 for v in ("sub_cone", "cone")}
     print(f"core ({core.sum()} px): per sub-cone {bias['sub_cone']:+.4f}, per cone {bias['cone']:+.4f} "
           f"(reference noise of the mean {noise:.4f})")

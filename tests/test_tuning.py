@@ -32,18 +32,19 @@ def test_the_candidates_vary_only_what_the_scene_leaves_free():
 
     d = Tuning(4, 2)
     both = sphere_candidates(d, True, True)
-    assert both[0] == d and len(set(both)) == len(both) == 5
+    assert both[0] == d and len(set(both)) == len(both) == 6
     assert {c.sphere_stride for c in both} == {1, 2, 4, 8} and {c.shading_points for c in both} == {2, 4}
     assert sphere_candidates(Tuning(2, 2), False, True) == [Tuning(2, 2), Tuning(2, 4)]
-    assert sphere_candidates(Tuning(4, 3), True, False) == [Tuning(4, 3), Tuning(2, 3), Tuning(1, 3)]
-    # the sub-cones free too: one sub-cone per sphere cone, more cones or more points
+    assert sphere_candidates(Tuning(4, 3), True, False) == [Tuning(4, 3), Tuning(8, 3), Tuning(2, 3), Tuning(1, 3)]
+    # the sub-cones free too: one sub-cone per sphere cone, one cone per point (the cheapest), more cones or
+    # more points
     subs = sphere_candidates(d, True, True, True)
-    assert subs == [d, Tuning(2, 2, 1), Tuning(1, 2, 1), Tuning(4, 4, 1), Tuning(2, 4, 1)]
+    assert subs == [d, Tuning(8, 2, 1), Tuning(2, 2, 1), Tuning(1, 2, 1), Tuning(4, 4, 1), Tuning(2, 4, 1)]
     assert sphere_candidates(Tuning(2, 2), False, False, True) == [Tuning(2, 2), Tuning(2, 2, 1)]
     # a sphere of 16 cones: the free strides doubled, as many cones per point as of 8; a fixed stride kept
     d16 = Tuning(8, 2)
-    assert sphere_candidates(d16, True, True, True, 2) == [d16, Tuning(4, 2, 1), Tuning(2, 2, 1), Tuning(8, 4, 1),
-                                                          Tuning(4, 4, 1)]
+    assert sphere_candidates(d16, True, True, True, 2) == [d16, Tuning(16, 2, 1), Tuning(4, 2, 1), Tuning(2, 2, 1),
+                                                          Tuning(8, 4, 1), Tuning(4, 4, 1)]
     assert sphere_candidates(Tuning(2, 2), False, True, False, 2) == [Tuning(2, 2), Tuning(2, 4)]
 
 
@@ -71,13 +72,14 @@ def test_a_pilot_pass_estimates_the_rendered_pixels(sampler):
     2 of them)."""
     import mitsuba as mi
 
+    from volcone.integrators.gaussian_cone import stride_scale
     from volcone.integrators.tuning import Tuning, pilot_grid, pilot_pass
 
     scene = config_scene("bonsai_sky", res=24, volume={"downsample": 8}, camera={"sampler": sampler})
     sensor = scene.sensors()[0]
     assert "Box" in str(sensor.film().rfilter())
     integ = mi.load_dict({"type": "gaussian_cone", "pilot_pixels": 0, "hide_emitters": True})
-    fixed = Tuning(4, 2)
+    fixed = Tuning(4 * stride_scale(integ.options.sphere_cones), 2)  # two cones per point
     assert integ.tuned(scene, sensor) == fixed  # pilot_pixels 0: the fixed defaults, no pilot
     grid = pilot_grid(sensor.film().crop_size(), 144)
     k, nx, ny = grid
@@ -97,19 +99,23 @@ def test_a_pilot_pass_estimates_the_rendered_pixels(sampler):
 
 def test_the_pilots_variance_is_the_renders(sky_scene):
     """The pilot's variance of a pixel's 8-sample mean, from the difference of two passes, is that of the
-    rendered image's pixels at 8 spp (their variance over 6 seeds, at the grid's pixels): within 25 %."""
+    rendered image's pixels at 8 spp (their variance over 12 seeds, at the grid's pixels): within 25 %, in the
+    mean over 4 pairs of the pilot's seeds (one pair's ratio spreads over 0.73-1.07 on this scene: the sky's
+    sun, a few bright texels, makes the variance heavy-tailed)."""
     import mitsuba as mi
 
-    from volcone.integrators.tuning import Tuning, measure, pilot_grid
+    from volcone.integrators.tuning import SEEDS, measure, pilot_grid
 
     sensor = sky_scene.sensors()[0]
     integ = mi.load_dict({"type": "gaussian_cone", "pilot_pixels": 0, "hide_emitters": True})
     grid = pilot_grid(sensor.film().crop_size(), 4096)
-    pilot = measure(integ, sky_scene, sensor, Tuning(4, 2), grid, False, 8)
-    films = np.stack([render_with(integ, sky_scene, spp=8, seed=s) for s in range(1, 7)])
+    fixed = integ.tuned(sky_scene, sensor)  # pilot_pixels 0: the fixed tuning, which the renders take
+    pilot = np.mean([measure(integ, sky_scene, sensor, fixed, grid, False, integ.options.sphere_cones,
+                             seeds=seeds)["variance"] for seeds in (SEEDS, (11, 12), (21, 22), (31, 32))])
+    films = np.stack([render_with(integ, sky_scene, spp=8, seed=s) for s in range(1, 13)])
     rendered = float(films.var(0, ddof=1).mean())
-    print(f"pilot variance {pilot['variance']:.3g}, rendered {rendered:.3g}")
-    assert 0.75 < pilot["variance"] / rendered < 1.25
+    print(f"pilot variance {pilot:.3g}, rendered {rendered:.3g}")
+    assert 0.75 < pilot / rendered < 1.25
 
 
 def test_the_pilot_runs_once_per_scene(sky_scene):
