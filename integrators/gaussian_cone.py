@@ -38,7 +38,7 @@ def stride_scale(sphere_cones: int) -> int:
 def points_per_sample(lighting) -> int:
     """The most shading points per pixel sample where the scene leaves ``shading_points`` at 0: more points
     cut the noise of where along the ray light scatters, at the cost of a point's lighting, so the dearer
-    a point's cones the fewer points: 2 where a point traces the sphere of cones (2 of 8 cones, each split
+    a point's cones the fewer points: 2 where a point traces the sphere of cones (2 of 16 cones, each split
     3), 4 where it traces the ``cone_phase`` AO cone (split 3 or 7), 8 where it is lit by suns alone (one
     thin cone each). Error^2 x CPU time at 16 spp, 128x128 (README, table of ideas, session 9): against 2
     points, 1.8x lower with 4 on vis_male_moderate and vis_male_t, 1.0-1.2x on vis_male and synthetic; with

@@ -111,7 +111,7 @@ PRESETS = {
     #     cone only grazes (the half-space at 80 degrees 0.80 -> 0.98 of its closed form; 2-3x lower error
     #     against the 256x256 references on bonsai, foot, backpack, bonsai_moderate at r_c = 8 sigma, and
     #     r_c 16 sigma lower again on 9 of 10 configs at 64 spp, e.g. synthetic's floor 3.3 % -> 2.2 %);
-    # (5) a quarter of the sphere of cones per shading point and two sky cones per surface point, the subset
+    # (5) two of the sphere's cones per shading point and two sky cones per surface point, the subset
     #     drawn per pixel sample (sphere_stride, sky_stride: unbiased against every cone; 1.2-1.9x lower
     #     error^2 x time on the configs with both lobes, 3-4x with surfaces; the sphere's stride and the
     #     points per sample now chosen per scene by a pilot, sphere_stride 0 and pilot_pixels, tuning.py:
@@ -133,6 +133,10 @@ PRESETS = {
     #     spread dense matter onto the clear lines beside it (an eye inside hydrogen_atom's shells 0.943 ->
     #     1.001 of volpath_grid under AO; the bias floor lower on 7 of 14 configs, e.g. synthetic 0.016 ->
     #     0.010 on the object, backpack 0.015 -> 0.018).
+    # (10) a sphere of 16 cones instead of 8 (sphere_cones; 29 degrees each, the strides scaled, as many
+    #     cones per point): the mean of `both` on bonsai_moderate 0.996 -> 0.998 of volpath's, error^2 x time
+    #     0.71-0.91x on five configs with both lobes; with the pilot's one cone per point, engine_cut's floor
+    #     0.75x (README, table of ideas, sessions 27-28).
     "sampled": _SAMPLED,
     # Experimental (METHOD.md 3): extinction-space filtering with unit amplitude (exact for homogeneous
     # media), the near field, and one shading point per pixel sample drawn from the primary ray's own
