@@ -248,7 +248,7 @@ def test_sky_cones_chosen_by_the_sky_are_unbiased_and_less_noisy():
         return np.stack([render_with("gaussian_cone", scene, spp=16, seed=s, hide_emitters=True, **kw)[..., 0]
                          for s in range(4)])
 
-    kw = {"sphere_cones": 8, "sphere_stride": 1, "shading_points": 2}  # the medium's sphere fixed: the floor's
+    kw = {"sphere_cones": 8, "sphere_stride": 1, "shading_points": 2}  # the medium's cones fixed: the sky's are tested
     every, sky, uniform = runs(sky_stride=1, **kw), runs(**kw), runs(**kw, ambient_selection="weight")
     assert abs(sky[:, floor].mean() / every[:, floor].mean() - 1) < 0.01
     ratio = sky.var(0, ddof=1)[floor].mean() / uniform.var(0, ddof=1)[floor].mean()
